@@ -24,7 +24,7 @@ class Team(StrEnum):
         return Team.MAGENTA if self is Team.CYAN else Team.CYAN
 
     @property
-    def index(self) -> int:
+    def slot(self) -> int:
         """Position in [cyan, magenta] pairs such as total-points."""
         return 0 if self is Team.CYAN else 1
 

@@ -30,7 +30,7 @@ class RulesConfig:
     wait_idle_duration: float = 5.0
     """WAIT-IDLE to IDLE after the output was emptied, game seconds (§3.3 step 7)."""
     bs_dispense_time: Range = (3.0, 5.0)
-    """Base station dispense duration, uniform range in game seconds ([RB] "minimum physical time")."""
+    """Base station dispense duration, uniform range, game seconds ([RB] "minimum time")."""
     rs_processing_time: Range = (40.0, 60.0)
     """Ring mount duration, uniform range in game seconds ([RB] table, §3.6)."""
     cs_processing_time: Range = (15.0, 25.0)

@@ -1,0 +1,1 @@
+"""Thin typer commands: parse options, build objects, call one library function, print."""

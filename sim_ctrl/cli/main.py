@@ -1,0 +1,108 @@
+"""The `sim-ctrl` command line.
+
+`sim-ctrl play` plays one game with in-process reference agents and prints
+the score and a short summary; more commands join as the platform grows.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from sim_ctrl.agents import AGENTS, make_agent
+from sim_ctrl.sim.config import RulesConfig
+from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.sim.report import summary_lines, validate_report
+
+app = typer.Typer(
+    help="sim_ctrl: RoboCup Logistics League games and tournaments, simulated.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+
+@app.callback()
+def main(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+
+
+def _parse_rules(settings: list[str]) -> RulesConfig:
+    overrides: dict[str, Any] = {}
+    for setting in settings:
+        key, sep, raw = setting.partition("=")
+        if not sep:
+            raise typer.BadParameter(f"{setting!r} is not KEY=VALUE", param_hint="--rule")
+        try:
+            overrides[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            overrides[key.strip()] = raw
+    try:
+        return RulesConfig.from_dict(overrides)
+    except (TypeError, ValueError) as error:
+        raise typer.BadParameter(str(error), param_hint="--rule") from error
+
+
+def _agent_option(value: str) -> str:
+    if value != "none" and value not in AGENTS:
+        known = ", ".join([*sorted(AGENTS), "none"])
+        raise typer.BadParameter(f"unknown agent {value!r}; choose one of: {known}")
+    return value
+
+
+@app.command()
+def play(
+    seed: Annotated[int, typer.Option(help="Game seed: field, orders and every chance.")] = 1,
+    cyan: Annotated[str, typer.Option(help="Agent for CYAN.", callback=_agent_option)] = "greedy",
+    magenta: Annotated[
+        str,
+        typer.Option(
+            help="Agent for MAGENTA ('none' for a single-team game).", callback=_agent_option
+        ),
+    ] = "idle",
+    robots: Annotated[int, typer.Option(min=0, max=3, help="Robots per team.")] = 3,
+    report: Annotated[
+        Path | None, typer.Option(help="Write the JSON game report here ('-' for stdout).")
+    ] = None,
+    rule: Annotated[
+        list[str] | None,
+        typer.Option(help="Override a rules setting, e.g. --rule prepare_loss_probability=0."),
+    ] = None,
+) -> None:
+    """Play one game with in-process agents; print the score and a summary."""
+    config = _parse_rules(rule or [])
+
+    def team(agent: str) -> TeamSetup | None:
+        if agent == "none":
+            return None
+        return TeamSetup(name=agent, agent=make_agent(agent), robots=robots, agent_name=agent)
+
+    started = datetime.now(UTC)
+    game = Game(seed, team(cyan), team(magenta), config)
+    result = game.play()
+    result["start-time"] = started.isoformat(timespec="seconds")
+    result["end-time"] = datetime.now(UTC).isoformat(timespec="seconds")
+    validate_report(result)
+    if report is not None and str(report) == "-":
+        json.dump(result, sys.stdout)
+        sys.stdout.write("\n")
+        return
+    for line in summary_lines(result):
+        typer.echo(line)
+    if report is not None:
+        report.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+        typer.echo(f"report written to {report}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,81 @@
+"""Message shapes shared by the referee and agents (JSON-RPC 2.0 style).
+
+Agents receive *notifications* (`{"method": "game_state", "params": {...}}`)
+and *responses* to their requests (`{"id": 3, "result": {...}}` or
+`{"id": 3, "error": {"code": -32602, "message": "..."}}`); they send
+*requests* (`{"method": "exec_skill", "params": {...}, "id": 3}`; without an
+id, nothing is answered). The same dicts travel in process (the simulator
+calls an agent's `step`) and on the wire (one JSON object per line).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+PROTOCOL_VERSION = "1.0"
+
+# Notifications from the referee.
+GAME_STATE = "game_state"
+MACHINE_INFO = "machine_info"
+ORDER_INFO = "order_info"
+RING_INFO = "ring_info"
+ROBOT_INFO = "robot_info"
+SKILL_STATUS = "skill_status"
+BEACON = "beacon"
+NOTIFICATIONS = (GAME_STATE, MACHINE_INFO, ORDER_INFO, RING_INFO, ROBOT_INFO, SKILL_STATUS, BEACON)
+
+# Requests from agents.
+PREPARE_MACHINE = "prepare_machine"
+EXEC_SKILL = "exec_skill"
+CANCEL_SKILL = "cancel_skill"
+SEND_BEACON = "send_beacon"
+SEARCH_PATH = "search_path"
+GET_PAIRWISE_COSTS = "get_pairwise_costs"
+SYNC = "sync"
+REQUESTS = (
+    PREPARE_MACHINE,
+    EXEC_SKILL,
+    CANCEL_SKILL,
+    SEND_BEACON,
+    SEARCH_PATH,
+    GET_PAIRWISE_COSTS,
+    SYNC,
+)
+
+# JSON-RPC 2.0 error codes, plus two of ours in the implementation range.
+PARSE_ERROR = -32700
+INVALID_REQUEST = -32600
+METHOD_NOT_FOUND = -32601
+INVALID_PARAMS = -32602
+FORBIDDEN = -32001
+"""The request names a robot or machine of the other team."""
+NOT_RUNNING = -32002
+"""The request needs the production phase to be running."""
+
+
+def notification(method: str, params: dict[str, Any]) -> dict[str, Any]:
+    return {"method": method, "params": params}
+
+
+def request(method: str, params: dict[str, Any], request_id: int | str | None = None) -> dict:
+    message: dict[str, Any] = {"method": method, "params": params}
+    if request_id is not None:
+        message["id"] = request_id
+    return message
+
+
+def result(request_id: Any, value: Any) -> dict[str, Any]:
+    return {"id": request_id, "result": value}
+
+
+def error(request_id: Any, code: int, message: str) -> dict[str, Any]:
+    return {"id": request_id, "error": {"code": code, "message": message}}
+
+
+class RequestError(Exception):
+    """Raised by a request handler; becomes an error response."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+        self.message = message

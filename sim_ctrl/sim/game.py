@@ -1,0 +1,409 @@
+"""One game of the production phase: the referee, its clock and its agents.
+
+`Game` builds the field, machines, orders and robots from one seed, runs the
+phases PRE_GAME → PRODUCTION (900 s, +300 s overtime on a tie) → POST_GAME and
+drives the agents: after the events of a game instant it hands each team the
+notifications it earned and applies the requests the agent returns, until
+nobody has news, then moves the clock to the next event. `play()` returns the
+game report (see `report.py`). It is the `MachineHost` and `RobotHost` of its
+machines and robots; requests are checked by `referee.Referee`.
+
+Used by the `sim-ctrl play` command, the refbox server and the tests.
+"""
+
+from __future__ import annotations
+
+import logging
+import traceback
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim_ctrl.agents.base import Agent
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.vocabulary import (
+    AgentStatus,
+    GamePhase,
+    GameState,
+    MachineType,
+    Team,
+    machine_names,
+)
+from sim_ctrl.sim.config import RulesConfig
+from sim_ctrl.sim.engine import Engine, Signal
+from sim_ctrl.sim.field import place_machines
+from sim_ctrl.sim.machines import Machine, build_machine
+from sim_ctrl.sim.navgraph import NavGraph
+from sim_ctrl.sim.orders import GameParameters, parameterize
+from sim_ctrl.sim.referee import Referee
+from sim_ctrl.sim.robots import Robot
+from sim_ctrl.sim.scoring import Product, Scoreboard, obstruction_entry, resolve_delivery
+from sim_ctrl.sim.workpieces import Workpiece, WorkpieceFactory
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TeamSetup:
+    """Who plays one colour: a name, its agent (None: nobody drives) and robots."""
+
+    name: str
+    agent: Agent | None = None
+    robots: int = 3
+    agent_name: str = ""
+
+
+@dataclass
+class AgentRecord:
+    """How a team's agent behaved (report field `agents`)."""
+
+    name: str
+    status: AgentStatus
+    message: str = ""
+    calls: int = 0
+    requests: int = 0
+    errors: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_report(self) -> dict[str, Any]:
+        return {
+            "agent": self.name,
+            "status": str(self.status),
+            "message": self.message,
+            "calls": self.calls,
+            "requests": self.requests,
+            "errors": self.errors,
+            **self.extra,
+        }
+
+
+class Game:
+    def __init__(
+        self,
+        seed: int,
+        cyan: TeamSetup | None,
+        magenta: TeamSetup | None = None,
+        config: RulesConfig | None = None,
+    ):
+        self.seed = seed
+        self.config = config or RulesConfig()
+        self.engine = Engine(seed)
+        self.teams: dict[Team, TeamSetup] = {}
+        for team, setup in ((Team.CYAN, cyan), (Team.MAGENTA, magenta)):
+            if setup is not None and setup.name:
+                if not 0 <= setup.robots <= self.config.max_robots:
+                    raise ValueError(
+                        f"{team} has {setup.robots} robots; allowed 0..{self.config.max_robots}"
+                    )
+                self.teams[team] = setup
+        self.phase = GamePhase.PRE_GAME
+        self.state = GameState.WAIT_START
+        self.overtime = False
+        self.end_time: float | None = None
+        self.events: list[dict[str, Any]] = []
+        self.deliveries: list[dict[str, Any]] = []
+        self.scoreboard = Scoreboard()
+        self.workpieces = WorkpieceFactory()
+
+        # Parameterization, in a fixed draw order: placement, then game parameters.
+        self.placements = place_machines(self.engine.rng)
+        self.parameters: GameParameters = parameterize(self.engine.rng, self.config)
+        self.navgraph = NavGraph.build(self.placements)
+        self.machines: dict[str, Machine] = {}
+        for team in Team:
+            for name in machine_names(team):
+                self.machines[name] = build_machine(
+                    self,
+                    name,
+                    team,
+                    self.placements[name].zone,
+                    rs_colors=self.parameters.rs_colors,
+                    requirements=self.parameters.ring_requirements,
+                )
+        self.robots: dict[str, Robot] = {}
+        for team, setup in self.teams.items():
+            for number in range(1, setup.robots + 1):
+                robot = Robot(self, team, number)
+                self.robots[robot.name] = robot
+        self._occupied: dict[str, str] = {}
+        self._signals: dict[str, Signal] = {}
+        self._exclusive = {
+            name
+            for name, node in self.navgraph.nodes.items()
+            if "mps" in node.properties or "entry" in node.properties
+        }
+
+        self.agents: dict[Team, AgentRecord] = {}
+        self._outbox: dict[Team, list[dict[str, Any]]] = {team: [] for team in Team}
+        self._dirty: dict[Team, set[str]] = {team: set() for team in Team}
+        self.referee = Referee(self)
+
+    # ------------------------------------------------------------------
+    # Running
+    # ------------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        return self.engine.now
+
+    @property
+    def running(self) -> bool:
+        return self.phase is GamePhase.PRODUCTION and self.state is GameState.RUNNING
+
+    def play(self) -> dict[str, Any]:
+        """Play the whole game as fast as possible; return the report."""
+        self.start()
+        while self.phase is not GamePhase.POST_GAME:
+            self.step_agents()
+            if not self.engine.run_instant():
+                break
+        self.step_agents()
+        return self.report()
+
+    def start(self) -> None:
+        """Greet the agents and start production at game time 0."""
+        for team, setup in self.teams.items():
+            self._setup_agent(team, setup)
+        self.phase = GamePhase.PRODUCTION
+        self.state = GameState.RUNNING
+        self.log_event("game_state", phase=str(self.phase), state=str(self.state))
+        for order in self.parameters.orders:
+            self.engine.schedule_at(order.activate_at, self._activate_order, order.id)
+        for period in self.parameters.down_periods:
+            for team in Team:
+                machine = self.machines[f"{team.prefix}-{period.machine}"]
+                self.engine.schedule_at(period.start, machine.go_down)
+                self.engine.schedule_at(period.end, machine.come_up)
+        self.engine.schedule_at(self.config.production_time, self._production_time_over)
+        self.engine.schedule(0.0, self._tick)
+        for team in self.teams:
+            self._dirty[team].update({msg.MACHINE_INFO, msg.RING_INFO, msg.ROBOT_INFO})
+
+    def _tick(self) -> None:
+        if self.phase is GamePhase.POST_GAME:
+            return
+        for team in self.teams:
+            self._dirty[team].add(msg.GAME_STATE)
+        self.engine.schedule(self.config.game_state_period, self._tick)
+
+    def _production_time_over(self) -> None:
+        cyan, magenta = (self.scoreboard.game_state_points(team) for team in Team)
+        if cyan == magenta and not self.overtime:
+            # A tie at 900 s gives 300 s of overtime, whatever the score (§1.5).
+            self.overtime = True
+            self.log_event("overtime", points=[cyan, magenta])
+            self.engine.schedule(self.config.overtime, self._end_game)
+            for team in self.teams:
+                self._dirty[team].add(msg.GAME_STATE)
+        else:
+            self._end_game()
+
+    def _end_game(self) -> None:
+        if self.phase is GamePhase.POST_GAME:
+            return
+        self.phase = GamePhase.POST_GAME
+        self.state = GameState.PAUSED
+        self.end_time = self.now
+        for robot in self.robots.values():
+            robot.cancel_skill()
+        self.log_event("game_state", phase=str(self.phase), state=str(self.state))
+        for team in self.teams:
+            self._dirty[team].add(msg.GAME_STATE)
+
+    def _activate_order(self, order_id: int) -> None:
+        if self.phase is GamePhase.POST_GAME:
+            return
+        self.log_event("order_activated", order=order_id)
+        self._mark_all(msg.ORDER_INFO)
+
+    # ------------------------------------------------------------------
+    # Agents
+    # ------------------------------------------------------------------
+    def _setup_agent(self, team: Team, setup: TeamSetup) -> None:
+        name = setup.agent_name or (setup.agent.name if setup.agent else "")
+        if setup.agent is None:
+            self.agents[team] = AgentRecord(name, AgentStatus.NONE)
+            return
+        record = self.agents[team] = AgentRecord(name, AgentStatus.OK)
+        try:
+            setup.agent.setup(self.referee.hello(team))
+        except Exception as error:  # an agent fault is the team's problem
+            self._agent_crashed(team, record, error)
+
+    def _agent_crashed(self, team: Team, record: AgentRecord, error: BaseException) -> None:
+        record.status = AgentStatus.CRASHED
+        record.message = f"{type(error).__name__}: {error}"
+        log.warning("agent of %s crashed at %.1f s:\n%s", team, self.now, traceback.format_exc())
+        self.log_event(
+            "agent_status", team=str(team), status=str(record.status), message=record.message
+        )
+
+    def collect_messages(self, team: Team) -> list[dict[str, Any]]:
+        """Everything `team` should hear now: queued messages plus fresh infos."""
+        queued, self._outbox[team] = self._outbox[team], []
+        dirty, self._dirty[team] = self._dirty[team], set()
+        infos = [
+            msg.notification(method, self.referee.info(team, method))
+            for method in msg.NOTIFICATIONS
+            if method in dirty
+        ]
+        return infos + queued
+
+    def step_agents(self) -> None:
+        """Let every agent react at this instant until nobody has news.
+
+        In-process agents think in zero game time; events their requests
+        cause at this instant are run before the agents are asked again.
+        """
+        for _ in range(self.config.max_rounds_per_instant):
+            spoke = False
+            for team, setup in self.teams.items():
+                record = self.agents.get(team)
+                messages = self.collect_messages(team)
+                if not messages or setup.agent is None or record is None:
+                    continue
+                if record.status is not AgentStatus.OK:
+                    continue
+                record.calls += 1
+                try:
+                    requests = setup.agent.step(self.now, messages)
+                except Exception as error:
+                    self._agent_crashed(team, record, error)
+                    continue
+                spoke = True
+                self.handle_requests(team, requests)
+            self.engine.run_due()
+            if not spoke:
+                return
+
+    def handle_requests(self, team: Team, requests: Any) -> None:
+        """Apply an agent's requests; answers go to the team's outbox."""
+        record = self.agents[team]
+        if not isinstance(requests, list):
+            requests = [requests]
+        for request in requests:
+            record.requests += 1
+            response = self.referee.handle(team, request)
+            if response is not None:
+                if "error" in response:
+                    record.errors += 1
+                self._outbox[team].append(response)
+
+    def send(self, team: Team, message: dict[str, Any]) -> None:
+        if team in self.teams:
+            self._outbox[team].append(message)
+
+    def _mark(self, team: Team, method: str) -> None:
+        if team in self.teams:
+            self._dirty[team].add(method)
+
+    def _mark_all(self, method: str) -> None:
+        for team in self.teams:
+            self._dirty[team].add(method)
+
+    # ------------------------------------------------------------------
+    # Host interface for machines and robots
+    # ------------------------------------------------------------------
+    def log_event(self, kind: str, **data: Any) -> None:
+        self.events.append({"t": round(self.now, 3), "type": kind, **data})
+
+    def machine_changed(self, machine: Machine, reason: str = "") -> None:
+        data: dict[str, Any] = {"machine": machine.name, "state": str(machine.state)}
+        if reason:
+            data["reason"] = reason
+        self.log_event("machine_state", **data)
+        self._mark(machine.team, msg.MACHINE_INFO)
+
+    def award(self, team: Team, points: int, reason: str) -> None:
+        if not self.running:
+            return
+        entry = self.scoreboard.add(self.now, team, points, reason)
+        self.log_event("points", team=str(team), points=entry.points, reason=reason)
+        self._mark_all(msg.GAME_STATE)
+
+    def delivered(self, machine: Machine, piece: Workpiece, gate: int) -> None:
+        product = Product(piece.base_color, tuple(piece.rings), piece.cap)
+        outcome = resolve_delivery(
+            self.parameters.orders,
+            machine.team,
+            product,
+            gate,
+            self.now,
+            self.parameters.ring_requirements,
+        )
+        for points, reason in outcome.entries:
+            self.award(machine.team, points, reason)
+        record = {
+            "game-time": round(self.now, 3),
+            "team": str(machine.team),
+            "workpiece": piece.id,
+            "base-color": str(piece.base_color),
+            "ring-colors": [str(ring) for ring in piece.rings],
+            "cap-color": str(piece.cap) if piece.cap else None,
+            "gate": gate,
+            "outcome": outcome.kind,
+            "order": outcome.order_id,
+            "points": outcome.points,
+        }
+        self.deliveries.append(record)
+        self.log_event("delivery", **{k: v for k, v in record.items() if k != "game-time"})
+        if outcome.order_id is not None:
+            self._mark_all(msg.ORDER_INFO)
+
+    def workpiece_lost(self, piece: Workpiece, reason: str) -> None:
+        piece.where = "lost"
+        self.log_event("workpiece_lost", workpiece=piece.id, reason=reason)
+
+    def fed(self, robot: Robot, machine: Machine) -> None:
+        """A robot put a workpiece into a machine; feeding the opponent's costs 20."""
+        self.log_event("workpiece_fed", robot=robot.name, machine=machine.name)
+        if machine.team is not robot.team:
+            points, reason = obstruction_entry(machine.name)
+            self.award(robot.team, points, reason)
+
+    def is_exclusive(self, node: str) -> bool:
+        return node in self._exclusive
+
+    def occupant(self, node: str) -> str | None:
+        return self._occupied.get(node)
+
+    def claim(self, node: str, robot: Robot) -> None:
+        self._occupied[node] = robot.name
+
+    def release(self, node: str, robot: Robot) -> None:
+        if self._occupied.get(node) == robot.name:
+            del self._occupied[node]
+            self.node_signal(node).fire()
+
+    def node_signal(self, node: str) -> Signal:
+        signal = self._signals.get(node)
+        if signal is None:
+            signal = self._signals[node] = self.engine.signal()
+        return signal
+
+    def skill_changed(self, robot: Robot) -> None:
+        info = robot.skill_info()
+        self.log_event(
+            "skill",
+            robot=robot.name,
+            id=info["id"],
+            skill=info["skill"],
+            status=info["status"],
+            message=info["message"],
+        )
+        self.send(robot.team, msg.notification(msg.SKILL_STATUS, info))
+        self._mark(robot.team, msg.ROBOT_INFO)
+
+    def robot_moved(self, robot: Robot, path: list[str], duration: float) -> None:
+        self.log_event("drive", robot=robot.name, path=path, duration=round(duration, 3))
+        self._mark(robot.team, msg.ROBOT_INFO)
+
+    # ------------------------------------------------------------------
+    def machines_of(self, team: Team) -> list[Machine]:
+        return [self.machines[name] for name in machine_names(team)]
+
+    def machine_type(self, name: str) -> MachineType:
+        return self.machines[name].type
+
+    def report(self) -> dict[str, Any]:
+        from sim_ctrl.sim.report import build_report
+
+        return build_report(self)
