@@ -18,8 +18,8 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any
 
-from sim_ctrl.agents.base import Agent
 from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.vocabulary import (
     AgentStatus,
     GamePhase,
@@ -339,13 +339,13 @@ class Game:
             "ring-colors": [str(ring) for ring in piece.rings],
             "cap-color": str(piece.cap) if piece.cap else None,
             "gate": gate,
-            "outcome": outcome.kind,
+            "outcome": str(outcome.kind),
             "order": outcome.order_id,
             "points": outcome.points,
         }
         self.deliveries.append(record)
         self.log_event("delivery", **{k: v for k, v in record.items() if k != "game-time"})
-        if outcome.order_id is not None:
+        if outcome.counted:
             self._mark_all(msg.ORDER_INFO)
 
     def workpiece_lost(self, piece: Workpiece, reason: str) -> None:

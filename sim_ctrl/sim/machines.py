@@ -28,6 +28,7 @@ from sim_ctrl.protocol.vocabulary import (
 )
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.engine import Engine, Timer
+from sim_ctrl.sim.scoring import additional_base_entry
 from sim_ctrl.sim.workpieces import MAX_RINGS, Workpiece, WorkpieceFactory
 
 log = logging.getLogger(__name__)
@@ -420,8 +421,6 @@ class RingStation(Machine):
         piece.where = f"{self.name}:slide"
         self.bases_added += 1
         if self.loaded <= self.host.config.max_loaded_bases:
-            from sim_ctrl.sim.scoring import additional_base_entry
-
             points, reason = additional_base_entry(self.name)
             self.host.award(self.team, points, reason)
         elif self.state not in (MachineState.BROKEN, MachineState.DOWN):

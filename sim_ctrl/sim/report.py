@@ -26,12 +26,16 @@ REPORT_VERSION = 1
 
 def build_report(game: Game) -> dict[str, Any]:
     totals = [game.scoreboard.total(team) for team in Team]
+    # The game is decided on the game-state points, each phase clipped at 0
+    # (rules §1.5, §1.6), as the referee decides overtime; total-points stay
+    # unclipped as in the referee's report (§10.2).
+    game_points = [game.scoreboard.game_state_points(team) for team in Team]
     if Team.MAGENTA not in game.teams:
         winner = "CYAN" if Team.CYAN in game.teams else "DRAW"
-    elif totals[0] == totals[1]:
+    elif game_points[0] == game_points[1]:
         winner = "DRAW"
     else:
-        winner = "CYAN" if totals[0] > totals[1] else "MAGENTA"
+        winner = "CYAN" if game_points[0] > game_points[1] else "MAGENTA"
     down = {
         f"{team.prefix}-{p.machine}": [p.start, p.end]
         for p in game.parameters.down_periods
@@ -70,6 +74,7 @@ def build_report(game: Game) -> dict[str, Any]:
         "phase-points-cyan": {"PRODUCTION": totals[0]},
         "phase-points-magenta": {"PRODUCTION": totals[1]},
         "total-points": totals,
+        "game-points": game_points,
         "machines": machines,
         "orders": [order.to_report() for order in game.parameters.orders],
         "ring-specs": game.parameters.ring_info(),
