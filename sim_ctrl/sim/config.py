@@ -87,6 +87,16 @@ class RulesConfig:
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form settings recorded in the report (e.g. who changed what)."""
 
+    def __post_init__(self) -> None:
+        for spec in fields(self):
+            if spec.name == "extra":
+                continue
+            value = getattr(self, spec.name)
+            default = spec.default
+            problem = _check_value(spec.name, value, default)
+            if problem:
+                raise ValueError(f"rules option {spec.name}: {problem}")
+
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
@@ -100,8 +110,7 @@ class RulesConfig:
             raise ValueError(f"unknown rules option(s): {', '.join(unknown)}")
         values: dict[str, Any] = {}
         for key, value in data.items():
-            default = getattr(cls(), key)
-            values[key] = tuple(value) if isinstance(default, tuple) else value
+            values[key] = tuple(value) if isinstance(value, list) else value
         return cls(**values)
 
     def deterministic(self) -> RulesConfig:
@@ -114,3 +123,34 @@ class RulesConfig:
                 "drop_probability": 0.0,
             }
         )
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _check_value(name: str, value: Any, default: Any) -> str:
+    """Return what is wrong with `value` for an option whose default is `default`."""
+    if isinstance(default, tuple):
+        if not (isinstance(value, tuple) and len(value) == 2 and all(map(_is_number, value))):
+            return f"expected [low, high], got {value!r}"
+        if value[0] > value[1] or value[0] < 0:
+            return f"expected 0 <= low <= high, got {list(value)}"
+        return ""
+    if isinstance(default, bool):
+        return "" if isinstance(value, bool) else f"expected true or false, got {value!r}"
+    if isinstance(default, int):
+        if not (isinstance(value, int) and not isinstance(value, bool)) or value < 0:
+            return f"expected a whole number >= 0, got {value!r}"
+        return ""
+    if isinstance(default, float):
+        if not _is_number(value) or value < 0:
+            return f"expected a number >= 0, got {value!r}"
+        if name.endswith("_probability") and value > 1:
+            return f"expected a probability in [0, 1], got {value!r}"
+        if name in ("robot_speed", "production_time", "game_state_period") and value == 0:
+            return "must be more than 0"
+        return ""
+    if isinstance(default, str):
+        return "" if isinstance(value, str) else f"expected a string, got {value!r}"
+    return ""
