@@ -186,7 +186,9 @@ class Machine:
             if problem:
                 self.break_down(problem)
         elif self.state in INPUT_BREAKS:
-            self.inside = piece
+            # On the input, not `inside`: in PROCESSED the product is still inside
+            # and must be lost with it (§3.8), not overwritten.
+            self.input_piece = piece
             self.break_down(f"workpiece at input while {self.state}")
         else:  # PROCESSING or BROKEN: the referee takes it away
             self.host.workpiece_lost(piece, f"fed into {self.name} while {self.state}")
@@ -265,7 +267,9 @@ class Machine:
             self._retrieved()
         self._retrieved_while_down = False
         self._after_coming_up()
-        if self.input_piece is not None and self.state is not MachineState.BROKEN:
+        if self.input_piece is not None:
+            # Deferred input (§3.9); a BROKEN machine ignores it, so the referee
+            # removes it (`_handle_input` reports it lost) and the input is free.
             piece, self.input_piece = self.input_piece, None
             self._handle_input(piece)
 
@@ -311,7 +315,7 @@ class BaseStation(Machine):
         if self.state in (MachineState.PROCESSING, MachineState.BROKEN):
             self.host.workpiece_lost(piece, f"fed into {self.name} while {self.state}")
         else:
-            self.inside = piece
+            self.input_piece = piece  # `inside` may hold the dispensed base (PROCESSED)
             self.break_down(f"workpiece at input while {self.state}")
 
 
