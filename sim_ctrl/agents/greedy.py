@@ -15,7 +15,7 @@ import math
 from collections import Counter
 from typing import Any
 
-from sim_ctrl.agents.runtime import (
+from sim_ctrl.protocol.tasks import (
     Acquire,
     ActionFailed,
     Prepare,
@@ -24,6 +24,7 @@ from sim_ctrl.agents.runtime import (
     TaskAgent,
     WaitUntil,
 )
+from sim_ctrl.protocol.world import Order
 
 SHELF_SPOTS = ("LEFT", "MIDDLE", "RIGHT")
 BS_DISPENSING = frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"})
@@ -78,9 +79,9 @@ class GreedyAgent(TaskAgent):
         for cs in self.cap_buffered:
             if world.machine_state(cs) == "BROKEN":
                 self.cap_buffered[cs] = False  # a broken CS loses its cap (rules §3.8)
-        if not info["in_field"]:
+        if not info.in_field:
             return None if robot in self.entering else self._enter(robot)
-        if info["holding"]:
+        if info.holding:
             return self._discard(robot)
         blocked = self._blocked_output()
         if blocked is not None:
@@ -92,7 +93,7 @@ class GreedyAgent(TaskAgent):
         for cs, buffered in self.cap_buffered.items():
             if not buffered and cs not in self.locks and self._cs_usable(cs):
                 return self._fill_cap(robot, cs)
-        if info["location"] in self.exclusive:
+        if info.location in self.exclusive:
             return self._park(robot)
         return None
 
@@ -104,33 +105,31 @@ class GreedyAgent(TaskAgent):
         """An own machine holding a piece at its output that no task will fetch."""
         assert self.world is not None
         for name, machine in self.world.machines.items():
-            if machine["state"] == "READY-AT-OUTPUT" and name not in self.locks:
+            if machine.state == "READY-AT-OUTPUT" and name not in self.locks:
                 return name
         return None
 
-    def _pick_order(self) -> tuple[dict[str, Any], str] | None:
+    def _pick_order(self) -> tuple[Order, str] | None:
         world = self.world
         assert world is not None
-        best: tuple[float, int, dict[str, Any], str] | None = None
+        best: tuple[float, int, Order, str] | None = None
         for order in world.orders.values():
-            if order["complexity"] != "C0":
+            if order.complexity != "C0":
                 continue
-            remaining = (
-                order["quantity_requested"] - world.delivered(order) - self.reserved[order["id"]]
-            )
+            remaining = order.remaining(world.color) - self.reserved[order.id]
             if remaining <= 0:
                 continue
-            cs = self.cs_for_cap.get(order["cap_color"])
+            cs = self.cs_for_cap.get(order.cap_color)
             if cs is None or not self.cap_buffered[cs] or cs in self.locks:
                 continue
-            start, end = order["delivery_period_begin"], order["delivery_period_end"]
+            start, end = order.delivery_period_begin, order.delivery_period_end
             if world.time + C0_LEAD_TIME > end + LATE_SLACK:
                 continue  # cannot make it any more
             if start - world.time > C0_LEAD_TIME + 60:
                 continue  # too early: we would hold the product for long
-            key = (end, order["id"])
+            key = (end, order.id)
             if best is None or key < (best[0], best[1]):
-                best = (end, order["id"], order, cs)
+                best = (end, order.id, order, cs)
         return None if best is None else (best[2], best[3])
 
     # ---- tasks --------------------------------------------------------------
@@ -184,18 +183,16 @@ class GreedyAgent(TaskAgent):
         self.release(robot, cs)
         yield Skill(robot, 'ax12gripper{command="OPEN"}')
 
-    def _produce_c0(self, robot: str, order: dict[str, Any], cs: str) -> Task:
+    def _produce_c0(self, robot: str, order: Order, cs: str) -> Task:
         """Base from the BS, cap at `cs`, deliver at the DS (seed Figure 4, C0)."""
-        order_id = order["id"]
+        order_id = order.id
         bs, _ds = f"{self.prefix}-BS", f"{self.prefix}-DS"
         self.reserved[order_id] += 1
         try:
             yield Acquire(cs, timeout=0.0)
             yield Acquire(bs, timeout=60.0)
             yield Skill(robot, f'ppgoto{{place="{bs}-O"}}')
-            yield Prepare(
-                bs, {"side": "OUTPUT", "color": order["base_color"]}, accepted=BS_DISPENSING
-            )
+            yield Prepare(bs, {"side": "OUTPUT", "color": order.base_color}, accepted=BS_DISPENSING)
             yield WaitUntil(
                 lambda w: w.machine_state(bs) == "READY-AT-OUTPUT",
                 timeout=30.0,
@@ -221,16 +218,16 @@ class GreedyAgent(TaskAgent):
         finally:
             self.reserved[order_id] -= 1
 
-    def _deliver(self, robot: str, order: dict[str, Any]) -> Task:
+    def _deliver(self, robot: str, order: Order) -> Task:
         ds = f"{self.prefix}-DS"
         assert self.world is not None
-        start = order["delivery_period_begin"]
+        start = order.delivery_period_begin
         if self.world.time < start - self.ds_min:
             yield Skill(robot, f'ppgoto{{place="{self.parking[robot]}"}}')
             yield WaitUntil(lambda w: w.time >= start - self.ds_min, what="the window")
         yield Acquire(ds, timeout=120.0)
         yield Skill(robot, f'ppgoto{{place="{ds}-I"}}')
-        gate = order["delivery_gate"]
+        gate = order.delivery_gate
         stale = self.prepared.get(ds)
         if self.world.machine_state(ds) == "PREPARED" and stale is not None:
             # A delivery failed after its prepare and a DS cannot be unprepared:

@@ -1,0 +1,242 @@
+"""The agent SDK's task runtime: one task coroutine per robot.
+
+`TaskAgent` keeps a typed `World` from the referee's notifications and runs,
+for every robot, a generator that yields
+`Action`s — run a skill, prepare a machine and verify it (resending lost
+prepares, seed §7.1.2), wait for a condition, take a lock — and resumes it
+with the outcome; a failed action is thrown into the generator as
+`ActionFailed`. Subclasses decide what each idle robot does next
+(`next_task`). The same agent runs in process (the simulator calls `step`)
+and over the wire (`sim_ctrl.protocol.client.run_agent`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from collections.abc import Callable, Generator
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.agent import Agent, Message
+from sim_ctrl.protocol.world import World
+
+log = logging.getLogger(__name__)
+
+
+class ActionFailed(Exception):
+    """An action did not succeed; thrown into the task that yielded it."""
+
+
+# ---- actions ---------------------------------------------------------------
+@dataclass
+class Action:
+    started: float = field(default=0.0, init=False)
+
+
+@dataclass
+class Skill(Action):
+    """Run a seed §8 skill string; resumes with "" on FINAL, fails on FAILED."""
+
+    robot: str
+    text: str
+    request_id: int | None = field(default=None, init=False)
+    skill_id: int | None = field(default=None, init=False)
+
+
+@dataclass
+class Prepare(Action):
+    """Prepare a machine and verify it left IDLE; resend while it stays IDLE."""
+
+    machine: str
+    params: dict[str, Any]
+    accepted: frozenset[str] = frozenset({"PREPARED"})
+    timeout: float = 40.0
+    resend_after: float = 2.0
+    max_sends: int = 8
+    sent_at: float | None = field(default=None, init=False)
+    sends: int = field(default=0, init=False)
+
+
+@dataclass
+class WaitUntil(Action):
+    """Wait for `predicate(world)`; fails after `timeout` game seconds."""
+
+    predicate: Callable[[World], bool]
+    timeout: float | None = None
+    what: str = "condition"
+
+
+@dataclass
+class Acquire(Action):
+    """Take a named lock shared by the team's robots (mutual exclusion)."""
+
+    resource: str
+    timeout: float | None = None
+
+
+Task = Generator[Action, Any, None]
+
+
+@dataclass
+class _Running:
+    task: Task
+    action: Action | None = None
+
+
+class TaskAgent(Agent):
+    """Runs one task coroutine per robot; subclasses pick the tasks."""
+
+    def __init__(self) -> None:
+        self.world: World | None = None
+        self.locks: dict[str, str] = {}
+        self.prepared: dict[str, dict[str, Any]] = {}
+        """The instruction of each machine we saw take our prepare, while it is PREPARED."""
+        self._tasks: dict[str, _Running] = {}
+        self._outbox: list[Message] = []
+        self._ids = itertools.count(1)
+
+    # ---- hooks ---------------------------------------------------------
+    def next_task(self, robot: str) -> Task | None:
+        """What an idle robot should do now (None: stay idle this step)."""
+        return None
+
+    def task_failed(self, robot: str, error: BaseException) -> None:
+        """Called after a robot's task ended with an uncaught failure."""
+        log.debug("%s: task failed: %s", robot, error)
+
+    # ---- helpers for tasks -----------------------------------------------
+    def request(self, method: str, params: dict[str, Any]) -> int:
+        request_id = next(self._ids)
+        self._outbox.append(msg.request(method, params, request_id))
+        return request_id
+
+    def release(self, robot: str, resource: str | None = None) -> None:
+        """Release one lock of `robot`, or all of them."""
+        for name, holder in list(self.locks.items()):
+            if holder == robot and resource in (None, name):
+                del self.locks[name]
+
+    # ---- Agent interface -------------------------------------------------
+    def setup(self, hello: Message) -> None:
+        self.world = World(hello)
+        self.robot_names: list[str] = list(hello["robots"])
+
+    def step(self, now: float, messages: list[Message]) -> list[Message]:
+        world = self.world
+        assert world is not None, "setup() was not called"
+        world.update(now, messages)
+        for machine in list(self.prepared):
+            if world.machine_state(machine) not in ("PREPARED", "DOWN"):
+                del self.prepared[machine]
+        if world.running:
+            for robot in self.robot_names:
+                self._advance(robot)
+        world.responses.clear()  # every response was seen by the polls above
+        out, self._outbox = self._outbox, []
+        return out
+
+    def _advance(self, robot: str) -> None:
+        for _ in range(50):  # actions that complete at once are chained
+            running = self._tasks.get(robot)
+            if running is None:
+                task = self.next_task(robot)
+                if task is None:
+                    return
+                running = self._tasks[robot] = _Running(task)
+                value: Any = None
+                outcome: tuple[bool, Any] = (True, None)
+            else:
+                if running.action is None:
+                    return
+                outcome = self._poll(robot, running.action)
+                if outcome[0] is None:
+                    return
+            ok, value = outcome
+            try:
+                action = running.task.send(value) if ok else running.task.throw(ActionFailed(value))
+            except StopIteration:
+                del self._tasks[robot]
+                continue
+            except ActionFailed as error:
+                del self._tasks[robot]
+                self.release(robot)
+                self.task_failed(robot, error)
+                continue
+            assert self.world is not None
+            action.started = self.world.time
+            running.action = action
+            self._start(robot, action)
+
+    def _start(self, robot: str, action: Action) -> None:
+        if isinstance(action, Skill):
+            action.request_id = self.request(
+                msg.EXEC_SKILL, {"robot": action.robot, "skill": action.text}
+            )
+        elif isinstance(action, Prepare):
+            action.sends = 0
+            action.sent_at = None
+
+    def _poll(self, robot: str, action: Action) -> tuple[Any, Any]:
+        """(True, value) done, (False, reason) failed, (None, None) not yet."""
+        world = self.world
+        assert world is not None
+        elapsed = world.time - action.started
+        if isinstance(action, Skill):
+            if action.skill_id is None:
+                response = world.responses.pop(action.request_id, None)
+                if response is None:
+                    return None, None
+                if "error" in response:
+                    return False, response["error"]["message"]
+                action.skill_id = response["result"]["id"]
+            status = world.skills.get(action.robot)
+            if status is None or status.id != action.skill_id or status.status == "RUNNING":
+                return None, None
+            if status.status == "FINAL":
+                return True, ""
+            return False, f"{action.text}: {status.message}"
+        if isinstance(action, Prepare):
+            return self._poll_prepare(action)
+        if isinstance(action, WaitUntil):
+            if action.predicate(world):
+                return True, None
+            if action.timeout is not None and elapsed > action.timeout:
+                return False, f"timed out waiting for {action.what}"
+            return None, None
+        if isinstance(action, Acquire):
+            holder = self.locks.get(action.resource)
+            if holder in (None, robot):
+                self.locks[action.resource] = robot
+                return True, None
+            if action.timeout is not None and elapsed > action.timeout:
+                return False, f"{action.resource} stayed locked by {holder}"
+            return None, None
+        return False, f"unknown action {action!r}"
+
+    def _poll_prepare(self, action: Prepare) -> tuple[Any, Any]:
+        world = self.world
+        assert world is not None
+        state = world.machine_state(action.machine)
+        if state == "PREPARED" and self.prepared.get(action.machine) == action.params:
+            return True, state  # still prepared from an earlier, unused prepare
+        if action.sent_at is not None:
+            if state in action.accepted:
+                if state == "PREPARED":
+                    self.prepared[action.machine] = dict(action.params)
+                return True, state
+            if state == "BROKEN":
+                return False, f"{action.machine} broke after the prepare"
+        if world.time - action.started > action.timeout:
+            return False, f"prepare of {action.machine} not taken (state {state})"
+        if state != "IDLE":
+            return None, None  # e.g. WAIT-IDLE: wait before (re)sending
+        due = action.sent_at is None or world.time - action.sent_at >= action.resend_after
+        if due:
+            if action.sends >= action.max_sends:
+                return False, f"prepare of {action.machine} lost {action.sends} times"
+            self.request(msg.PREPARE_MACHINE, {"machine": action.machine, **action.params})
+            action.sends += 1
+            action.sent_at = world.time
+        return None, None
