@@ -6,10 +6,10 @@ blocks below produce the seed's production chains step by step (Figure 4).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from sim_ctrl.agents.runtime import Prepare, Skill, Task, TaskAgent, WaitUntil
+from sim_ctrl.protocol.tasks import Prepare, Skill, Task, TaskAgent, WaitUntil
 
 Script = Callable[["ScriptedAgent"], Task]
 BS_DISPENSING = frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"})
@@ -64,6 +64,12 @@ class ScriptedAgent(TaskAgent):
     def to_slide(self, robot: str, rs: str) -> Task:
         yield Skill(robot, f'bring_product_to{{place="{rs}", side="input", slide=true}}')
 
+    def add_bases(self, robot: str, rs: str, count: int, color: str = "BASE_RED") -> Task:
+        """Feed `count` additional bases from the BS into the slide of `rs` (rules §4.5)."""
+        for _ in range(count):
+            yield from self.fetch_base(robot, color)
+            yield from self.to_slide(robot, rs)
+
     def feed(self, robot: str, machine: str, params: dict[str, Any]) -> Task:
         """Prepare `machine`, put the held piece in, wait for and take the result."""
         yield from self.goto(robot, f"{machine}-I")
@@ -84,3 +90,27 @@ class ScriptedAgent(TaskAgent):
         yield Prepare(ds, {"gate": gate})
         yield Skill(robot, f'bring_product_to{{place="{ds}", side="input"}}')
         yield WaitUntil(lambda w: w.machine_state(ds) == "IDLE", timeout=60)
+
+    def build(
+        self,
+        robot: str,
+        base: str,
+        rings: Sequence[tuple[str, str, int]],
+        cs: str,
+        spot: str = "LEFT",
+    ) -> Task:
+        """Make a product and keep holding it (seed Figure 4).
+
+        Buffers a cap at `cs`, loads every ring's additional bases into its
+        RS slide first (the robot has one gripper), then takes a `base` from
+        the BS, mounts the rings bottom to top and the cap. `rings` holds
+        (RS, ring colour, additional bases) per ring, bottom to top; `spot`
+        is the shelf spot the cap carrier is taken from.
+        """
+        yield from self.buffer_cap(robot, cs, spot)
+        for rs, _color, bases in rings:
+            yield from self.add_bases(robot, rs, bases)
+        yield from self.fetch_base(robot, base)
+        for rs, color, _bases in rings:
+            yield from self.feed(robot, rs, {"ring_color": color})
+        yield from self.feed(robot, cs, {"operation": "MOUNT_CAP"})

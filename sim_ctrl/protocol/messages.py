@@ -51,6 +51,8 @@ FORBIDDEN = -32001
 """The request names a robot or machine of the other team."""
 NOT_RUNNING = -32002
 """The request needs the production phase to be running."""
+RATE_LIMITED = -32003
+"""Too many requests: this one was not applied."""
 
 
 def notification(method: str, params: dict[str, Any]) -> dict[str, Any]:

@@ -83,6 +83,8 @@ class RulesConfig:
     # --- agents ---
     max_rounds_per_instant: int = 20
     """Agent calls at one game instant before time moves on (guards a chatty agent)."""
+    max_requests_per_step: int = 200
+    """Requests applied from one in-process agent call; the rest are dropped with one error."""
 
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form settings recorded in the report (e.g. who changed what)."""

@@ -44,12 +44,18 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class TeamSetup:
-    """Who plays one colour: a name, its agent (None: nobody drives) and robots."""
+    """Who plays one colour: a name, its agent and robots.
+
+    `agent` is an in-process agent; None means nobody drives the team, unless
+    `remote` is set: then clients over the wire drive it (the refbox server)
+    and their status starts as MISSING until one connects.
+    """
 
     name: str
     agent: Agent | None = None
     robots: int = 3
     agent_name: str = ""
+    remote: bool = False
 
 
 @dataclass
@@ -219,6 +225,9 @@ class Game:
     # ------------------------------------------------------------------
     def _setup_agent(self, team: Team, setup: TeamSetup) -> None:
         name = setup.agent_name or (setup.agent.name if setup.agent else "")
+        if setup.remote:
+            self.agents[team] = AgentRecord(name, AgentStatus.MISSING)
+            return
         if setup.agent is None:
             self.agents[team] = AgentRecord(name, AgentStatus.NONE)
             return
@@ -275,17 +284,43 @@ class Game:
                 return
 
     def handle_requests(self, team: Team, requests: Any) -> None:
-        """Apply an agent's requests; answers go to the team's outbox."""
-        record = self.agents[team]
+        """Apply an in-process agent's requests; answers go to the team's outbox."""
         if not isinstance(requests, list):
             requests = [requests]
-        for request in requests:
-            record.requests += 1
-            response = self.referee.handle(team, request)
+        limit = self.config.max_requests_per_step
+        for request in requests[:limit]:
+            response = self.handle_request(team, request)
             if response is not None:
-                if "error" in response:
-                    record.errors += 1
                 self._outbox[team].append(response)
+        if len(requests) > limit:
+            dropped = len(requests) - limit
+            record = self.agents[team]
+            record.errors += 1
+            record.extra["dropped_requests"] = record.extra.get("dropped_requests", 0) + dropped
+            self.log_event(
+                "request_error",
+                team=str(team),
+                method="",
+                code=msg.RATE_LIMITED,
+                message=f"{dropped} requests over the limit of {limit} dropped",
+            )
+            self._outbox[team].append(
+                msg.error(
+                    None,
+                    msg.RATE_LIMITED,
+                    f"too many requests in one step: {limit} applied, {dropped} dropped",
+                )
+            )
+
+    def handle_request(self, team: Team, request: Any) -> dict[str, Any] | None:
+        """Apply one request of `team` now; return the response (None if not asked)."""
+        record = self.agents.get(team)
+        response = self.referee.handle(team, request)
+        if record is not None:
+            record.requests += 1
+            if response is not None and "error" in response:
+                record.errors += 1
+        return response
 
     def send(self, team: Team, message: dict[str, Any]) -> None:
         if team in self.teams:

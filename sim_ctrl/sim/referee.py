@@ -96,9 +96,11 @@ class Referee:
         """Apply one request; return the response (None for a notification)."""
         if not isinstance(request, dict) or not isinstance(request.get("method"), str):
             request_id = request.get("id") if isinstance(request, dict) else None
-            return msg.error(
-                request_id, msg.INVALID_REQUEST, "a request is an object with a method"
+            text = "a request is an object with a method"
+            self.game.log_event(
+                "request_error", team=str(team), method="", code=msg.INVALID_REQUEST, message=text
             )
+            return msg.error(request_id, msg.INVALID_REQUEST, text)
         request_id = request.get("id")
         params = request.get("params", {})
         try:

@@ -30,9 +30,10 @@ def build_report(game: Game) -> dict[str, Any]:
     # (rules §1.5, §1.6), as the referee decides overtime; total-points stay
     # unclipped as in the referee's report (§10.2).
     game_points = [game.scoreboard.game_state_points(team) for team in Team]
-    if Team.MAGENTA not in game.teams:
-        winner = "CYAN" if Team.CYAN in game.teams else "DRAW"
-    elif game_points[0] == game_points[1]:
+    if len(game.teams) == 1:
+        # A single-team game is won by its team, whichever colour it plays.
+        winner = str(next(iter(game.teams)))
+    elif not game.teams or game_points[0] == game_points[1]:
         winner = "DRAW"
     else:
         winner = "CYAN" if game_points[0] > game_points[1] else "MAGENTA"

@@ -338,7 +338,7 @@ class Scoreboard:
         self, t: float, team: Team, points: int, reason: str, phase: str = PRODUCTION_PHASE
     ) -> PointEntry:
         """Record one point entry and return it."""
-        entry = PointEntry(t, team, points, reason, phase)
+        entry = PointEntry(round(t, 3), team, points, reason, phase)
         self.entries.append(entry)
         log.debug("%.1f %s %+d %s", t, team, points, reason)
         return entry

@@ -1,0 +1,1 @@
+"""The PDDL planning agent: domain, problem generation, planning and dispatch."""
