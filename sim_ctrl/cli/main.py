@@ -11,12 +11,14 @@ import logging
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
 from sim_ctrl.agents import AGENTS, make_agent
-from sim_ctrl.sim.config import RulesConfig
+from sim_ctrl.cli.agent import agent as agent_command
+from sim_ctrl.cli.options import parse_rules
+from sim_ctrl.cli.refbox import refbox as refbox_command
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import summary_lines, validate_report
 
@@ -35,22 +37,6 @@ def main(
         level=logging.DEBUG if verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
     )
-
-
-def _parse_rules(settings: list[str]) -> RulesConfig:
-    overrides: dict[str, Any] = {}
-    for setting in settings:
-        key, sep, raw = setting.partition("=")
-        if not sep:
-            raise typer.BadParameter(f"{setting!r} is not KEY=VALUE", param_hint="--rule")
-        try:
-            overrides[key.strip()] = json.loads(raw)
-        except json.JSONDecodeError:
-            overrides[key.strip()] = raw
-    try:
-        return RulesConfig.from_dict(overrides)
-    except (TypeError, ValueError) as error:
-        raise typer.BadParameter(str(error), param_hint="--rule") from error
 
 
 def _agent_option(value: str) -> str:
@@ -80,7 +66,7 @@ def play(
     ] = None,
 ) -> None:
     """Play one game with in-process agents; print the score and a summary."""
-    config = _parse_rules(rule or [])
+    config = parse_rules(rule or []).config
 
     def team(agent: str) -> TeamSetup | None:
         if agent == "none":
@@ -102,6 +88,10 @@ def play(
     if report is not None:
         report.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
         typer.echo(f"report written to {report}")
+
+
+app.command("refbox")(refbox_command)
+app.command("agent")(agent_command)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,114 @@
+"""`rcll-refbox` (also `sim-ctrl refbox`): run one game as a referee-box process.
+
+Listens on TCP, waits for the agents, plays the game, writes the report to
+`--report` and as the last line of stdout, exits 0. Settings come from flags,
+`RCLL_REFBOX_*` environment variables and an optional YAML `--config` file.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import logging
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from sim_ctrl.cli.options import parse_rules
+from sim_ctrl.refbox.server import RefboxServer
+from sim_ctrl.refbox.settings import RefboxSettings
+
+log = logging.getLogger(__name__)
+
+
+def refbox(
+    team_cyan: Annotated[str | None, typer.Option(help="Cyan team name.")] = None,
+    key_cyan: Annotated[str | None, typer.Option(help="Cyan crypto key.")] = None,
+    team_magenta: Annotated[
+        str | None, typer.Option(help="Magenta team name (empty: single-team game).")
+    ] = None,
+    key_magenta: Annotated[str | None, typer.Option(help="Magenta crypto key.")] = None,
+    robots_cyan: Annotated[int | None, typer.Option(help="Cyan robots (0-3).")] = None,
+    robots_magenta: Annotated[int | None, typer.Option(help="Magenta robots (0-3).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Game seed.")] = None,
+    time_mode: Annotated[str | None, typer.Option(help="lockstep (default) or realtime.")] = None,
+    time_scale: Annotated[
+        float | None, typer.Option(help="Realtime: game seconds per wall second.")
+    ] = None,
+    host: Annotated[
+        str | None, typer.Option(help="Address to listen on [env RCLL_REFBOX_HOST].")
+    ] = None,
+    port: Annotated[
+        int | None, typer.Option(help="Port to listen on, 0 for any [env RCLL_REFBOX_PORT].")
+    ] = None,
+    report: Annotated[Path | None, typer.Option(help="Write the JSON game report here.")] = None,
+    start: Annotated[
+        str | None, typer.Option(help="auto: when the agents are connected; manual: controller.")
+    ] = None,
+    start_timeout: Annotated[
+        float | None, typer.Option(help="Wall seconds to wait for agents before starting.")
+    ] = None,
+    step_timeout: Annotated[
+        float | None, typer.Option(help="Lockstep: wall seconds an agent may take per step.")
+    ] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="YAML file with settings (flags override it).")
+    ] = None,
+    rule: Annotated[
+        list[str] | None, typer.Option(help="Rules override KEY=VALUE (repeatable).")
+    ] = None,
+) -> None:
+    """Run one game as a referee box that agents drive over TCP."""
+    flags: dict[str, Any] = {
+        "team_cyan": team_cyan,
+        "key_cyan": key_cyan,
+        "team_magenta": team_magenta,
+        "key_magenta": key_magenta,
+        "robots_cyan": robots_cyan,
+        "robots_magenta": robots_magenta,
+        "seed": seed,
+        "time_mode": time_mode,
+        "time_scale": time_scale,
+        "host": host,
+        "port": port,
+        "report": str(report) if report else None,
+        "start": start,
+        "start_timeout": start_timeout,
+        "step_timeout": step_timeout,
+    }
+    if config is not None and not config.is_file():
+        raise typer.BadParameter(f"no such file: {config}", param_hint="--config")
+    try:
+        settings = RefboxSettings.merged(config_file=config, flags=flags)
+        if rule:
+            overrides = parse_rules(rule).overrides
+            settings = dataclasses.replace(settings, rules={**settings.rules, **overrides})
+        server = RefboxServer(settings)
+    except ValueError as error:
+        typer.echo(f"rcll-refbox: {error}", err=True)
+        raise typer.Exit(2) from error
+    started = datetime.now(UTC)
+    try:
+        result = asyncio.run(server.run())
+    except OSError as error:
+        typer.echo(
+            f"rcll-refbox: cannot listen on {settings.host}:{settings.port}: {error}", err=True
+        )
+        raise typer.Exit(1) from error
+    result["start-time"] = started.isoformat(timespec="seconds")
+    result["end-time"] = datetime.now(UTC).isoformat(timespec="seconds")
+    line = json.dumps(result, separators=(",", ":"))
+    if settings.report:
+        Path(settings.report).write_text(line + "\n", encoding="utf-8")
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def main() -> None:
+    """Console script `rcll-refbox`."""
+    logging.basicConfig(level=logging.INFO, format="rcll-refbox %(levelname)s: %(message)s")
+    typer.run(refbox)

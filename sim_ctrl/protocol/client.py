@@ -1,0 +1,172 @@
+"""The client side of the refbox protocol, for Python agents.
+
+`Connection` is a blocking line-protocol connection (`hello`, `call`,
+`send`, `receive`). `run_agent` plays one game with any
+`sim_ctrl.protocol.agent.Agent` over the wire: it collects notifications
+and responses until the referee's `step`, calls `agent.step`, sends the
+requests and answers `sync` — exactly the calls the simulator makes in
+process. Imports nothing but the protocol package, so it can ship to teams.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.agent import Agent
+from sim_ctrl.protocol.wire import decode, encode
+
+log = logging.getLogger(__name__)
+
+STEP = "step"
+
+
+class ProtocolError(Exception):
+    """The refbox answered a request with an error."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(f"{message} (code {code})")
+        self.code = code
+        self.message = message
+
+
+class Connection:
+    """A blocking connection to a refbox."""
+
+    def __init__(self, host: str, port: int, connect_timeout: float = 30.0):
+        deadline = time.monotonic() + connect_timeout
+        while True:
+            try:
+                self._socket = socket.create_connection((host, port), timeout=5.0)
+                break
+            except OSError:
+                if time.monotonic() >= deadline:
+                    raise
+                time.sleep(0.1)
+        self._socket.settimeout(None)
+        self._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._reader = self._socket.makefile("rb")
+        self._ids = itertools.count(1)
+        self.backlog: list[dict[str, Any]] = []
+
+    def send(self, message: dict[str, Any]) -> None:
+        self._socket.sendall(encode(message))
+
+    def receive(self) -> dict[str, Any] | None:
+        """The next message (a backlog first); None when the refbox closed."""
+        if self.backlog:
+            return self.backlog.pop(0)
+        line = self._reader.readline()
+        if not line:
+            return None
+        return decode(line.rstrip(b"\r\n"))
+
+    def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
+        """Send a request and wait for its answer; other messages wait in `backlog`.
+
+        Raises:
+            ProtocolError: the refbox answered with an error.
+            ConnectionError: the refbox closed the connection first.
+        """
+        request_id = f"call-{next(self._ids)}"
+        self.send(msg.request(method, params or {}, request_id))
+        held: list[dict[str, Any]] = []
+        try:
+            while True:
+                line = self._reader.readline()
+                if not line:
+                    raise ConnectionError(f"refbox closed the connection during {method}")
+                message = decode(line.rstrip(b"\r\n"))
+                if message.get("id") == request_id and "method" not in message:
+                    if "error" in message:
+                        error = message["error"]
+                        raise ProtocolError(error["code"], error["message"])
+                    return message.get("result")
+                held.append(message)
+        finally:
+            self.backlog.extend(held)
+
+    def hello(
+        self, team: str, color: str, key: str, role: str = "central", robot: str = ""
+    ) -> dict[str, Any]:
+        params: dict[str, Any] = {"team": team, "color": color, "key": key, "role": role}
+        if robot:
+            params["robot"] = robot
+        result: dict[str, Any] = self.call("hello", params)
+        return result
+
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        finally:
+            self._socket.close()
+
+
+@dataclass
+class RunSummary:
+    steps: int = 0
+    requests: int = 0
+    errors: int = 0
+    last_game_time: float = 0.0
+    final_phase: str = ""
+
+
+def run_agent(
+    agent: Agent,
+    host: str,
+    port: int,
+    *,
+    team: str,
+    color: str,
+    key: str,
+    role: str = "central",
+    robot: str = "",
+    connect_timeout: float = 30.0,
+) -> RunSummary:
+    """Play one game with `agent` against the refbox at host:port.
+
+    Returns when the refbox closes the connection (the game is over).
+
+    Raises:
+        ProtocolError: hello was refused (wrong team, colour or key).
+        OSError: the refbox could not be reached within `connect_timeout`.
+    """
+    connection = Connection(host, port, connect_timeout)
+    summary = RunSummary()
+    try:
+        agent.setup(connection.hello(team, color, key, role, robot))
+        pending: list[dict[str, Any]] = []
+        while True:
+            try:
+                message = connection.receive()
+            except ConnectionError:
+                break
+            if message is None:
+                break
+            if message.get("method") == STEP:
+                summary.steps += 1
+                now = float(message["params"]["game_time"])
+                summary.last_game_time = now
+                requests = agent.step(now, pending)
+                pending = []
+                try:
+                    for request in requests:
+                        connection.send(request)
+                    connection.send(msg.request(msg.SYNC, {}))
+                except OSError:
+                    break
+                summary.requests += len(requests)
+                continue
+            if message.get("method") == msg.GAME_STATE:
+                summary.final_phase = message["params"]["phase"]
+            if "error" in message:
+                summary.errors += 1
+            pending.append(message)
+    finally:
+        connection.close()
+    return summary

@@ -1,0 +1,91 @@
+"""Line framing of the TCP protocol: one JSON object per line, UTF-8.
+
+`encode` adds `"jsonrpc": "2.0"` and the newline; `decode` turns one line
+into a message or raises `WireError` with the JSON-RPC code to answer with
+(-32700 for bytes that are not JSON, -32600 for JSON that is not a request
+object). `LineBuffer` splits a byte stream into lines and refuses lines
+longer than a limit without losing the lines after it. Used by the refbox
+server and by the client SDK.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from sim_ctrl.protocol import messages as msg
+
+DEFAULT_MAX_LINE_BYTES = 64 * 1024
+"""Longest line the refbox accepts (64 KiB; issue: configurable)."""
+
+
+class WireError(Exception):
+    def __init__(self, code: int, message: str, request_id: Any = None):
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.request_id = request_id
+
+
+def encode(message: dict[str, Any]) -> bytes:
+    return (json.dumps({"jsonrpc": "2.0", **message}, separators=(",", ":")) + "\n").encode()
+
+
+def decode(line: bytes) -> dict[str, Any]:
+    """Parse one line (without its newline).
+
+    Raises:
+        WireError: not UTF-8 JSON (-32700) or not an object (-32600).
+    """
+    try:
+        message = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise WireError(msg.PARSE_ERROR, f"invalid JSON: {error}") from error
+    if not isinstance(message, dict):
+        raise WireError(
+            msg.INVALID_REQUEST, "a message is a JSON object (batches are not supported)"
+        )
+    version = message.get("jsonrpc", "2.0")
+    if version != "2.0":
+        raise WireError(msg.INVALID_REQUEST, 'jsonrpc must be "2.0"', message.get("id"))
+    message.pop("jsonrpc", None)
+    return message
+
+
+class LineBuffer:
+    """Accumulates bytes and yields complete lines; over-long lines become errors."""
+
+    def __init__(self, max_line_bytes: int = DEFAULT_MAX_LINE_BYTES):
+        self.max_line_bytes = max_line_bytes
+        self._buffer = bytearray()
+        self._discarding = False
+
+    def feed(self, data: bytes) -> list[bytes | WireError]:
+        """Add received bytes; return complete lines (or an error per refused line)."""
+        out: list[bytes | WireError] = []
+        self._buffer.extend(data)
+        while True:
+            newline = self._buffer.find(b"\n")
+            if newline < 0:
+                if len(self._buffer) > self.max_line_bytes and not self._discarding:
+                    out.append(self._too_long())
+                    self._discarding = True
+                if self._discarding:
+                    self._buffer.clear()
+                return out
+            line = bytes(self._buffer[:newline])
+            del self._buffer[: newline + 1]
+            if self._discarding:
+                self._discarding = False  # the end of the refused line
+                continue
+            if len(line) > self.max_line_bytes:
+                out.append(self._too_long())
+                continue
+            line = line.rstrip(b"\r")
+            if line.strip():
+                out.append(line)
+
+    def _too_long(self) -> WireError:
+        return WireError(
+            msg.INVALID_REQUEST, f"line longer than {self.max_line_bytes} bytes refused"
+        )

@@ -1,0 +1,504 @@
+"""The refbox server: one game, agents over TCP, lockstep or realtime.
+
+`RefboxServer.run()` listens, greets clients (`hello` checks the team's
+crypto key), starts the game when every team's agent is there (or the start
+timeout passed, or a controller says `start_game`), plays it and returns the
+report. Requests are applied the moment they arrive, at the current game
+time, and answered at once; notifications go out after the events of each
+game instant, followed by a `step` notification. In lockstep mode the clock
+moves on only when every client that got a step answered `sync` (or the
+wall-clock step timeout passed: the step is skipped and counted). In
+realtime mode game time is `time_scale` x wall time.
+
+Nothing a client sends can stop the game: bad bytes, over-long lines and
+unknown methods get JSON-RPC errors, a client that floods is rate limited,
+one that stops reading is dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
+from sim_ctrl.protocol.wire import LineBuffer, WireError, decode, encode
+from sim_ctrl.refbox.settings import RefboxSettings
+from sim_ctrl.sim.config import RulesConfig
+from sim_ctrl.sim.game import Game, TeamSetup
+
+log = logging.getLogger(__name__)
+
+HELLO = "hello"
+STEP = "step"
+GAME_OVER = "game_over"
+MAX_WRITE_BUFFER = 16 * 1024 * 1024
+"""A client that lets this much output pile up unread is dropped (bytes)."""
+READ_CHUNK = 64 * 1024
+TEAM_METHODS = frozenset(msg.REQUESTS)
+ROBOT_SCOPED = frozenset({msg.EXEC_SKILL, msg.CANCEL_SKILL, msg.SEND_BEACON})
+CHANGES_THE_GAME = frozenset(
+    {msg.PREPARE_MACHINE, msg.EXEC_SKILL, msg.CANCEL_SKILL, msg.SEND_BEACON}
+)
+"""Requests that lockstep applies at the end of a step, in team order, so that
+the same seed and the same agents give the same game whatever the timing."""
+
+
+@dataclass(eq=False)
+class Client:
+    writer: asyncio.StreamWriter
+    peer: str
+    role: str = ""
+    team: Team | None = None
+    robot: str = ""
+    sync_until: float = -1.0
+    awaiting_sync: bool = False
+    synced: asyncio.Event = field(default_factory=asyncio.Event)
+    skipped_steps: int = 0
+    tokens: float = 0.0
+    deferred: list[dict[str, Any]] = field(default_factory=list)
+    last_refill: float = 0.0
+    closed: bool = False
+
+    def send(self, message: dict[str, Any]) -> None:
+        if self.closed:
+            return
+        if self.writer.transport.get_write_buffer_size() > MAX_WRITE_BUFFER:
+            log.warning("%s does not read its messages; dropping it", self.peer)
+            self.close()
+            return
+        self.writer.write(encode(message))
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.synced.set()
+            self.writer.close()
+
+
+class RefboxServer:
+    def __init__(self, settings: RefboxSettings):
+        self.settings = settings
+        rules = RulesConfig.from_dict(settings.rules)
+        self.keys = {Team.CYAN: settings.key_cyan, Team.MAGENTA: settings.key_magenta}
+        cyan = self._team(settings.team_cyan, settings.robots_cyan)
+        magenta = self._team(settings.team_magenta, settings.robots_magenta)
+        self.game = Game(settings.seed, cyan, magenta, rules)
+        self.clients: list[Client] = []
+        self.port = settings.port
+        self._started = asyncio.Event()
+        self._wake = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._t0 = 0.0
+        self.report: dict[str, Any] | None = None
+        self._handlers: set[asyncio.Task[None]] = set()
+
+    @staticmethod
+    def _team(name: str, robots: int) -> TeamSetup | None:
+        return TeamSetup(name, robots=robots, agent_name=name, remote=True) if name else None
+
+    # ------------------------------------------------------------------
+    async def run(self, ready: asyncio.Event | None = None) -> dict[str, Any]:
+        """Serve one game; return its report. `ready` is set once listening."""
+        self._loop = asyncio.get_running_loop()
+        server = await asyncio.start_server(
+            self._serve_client, self.settings.host, self.settings.port, limit=READ_CHUNK
+        )
+        self.port = server.sockets[0].getsockname()[1]
+        log.info("refbox listening on %s:%d", self.settings.host, self.port)
+        if ready is not None:
+            ready.set()
+        try:
+            await self._wait_for_start()
+            self._start_game()
+            if self.settings.time_mode == "lockstep":
+                await self._run_lockstep()
+            else:
+                await self._run_realtime()
+            self._flush(wait=False)
+            report = self._finish()
+        finally:
+            server.close()
+            for client in list(self.clients):
+                await self._drain(client)
+                client.close()
+            if self._handlers:
+                # Let each handler see its connection close rather than be cancelled.
+                await asyncio.wait(self._handlers, timeout=2.0)
+            await server.wait_closed()
+        return report
+
+    async def _wait_for_start(self) -> None:
+        if self.settings.start == "auto" and not self._teams_ready():
+            try:
+                await asyncio.wait_for(self._started.wait(), self.settings.start_timeout)
+            except TimeoutError:
+                log.warning("start timeout: starting without %s", self._missing())
+        elif self.settings.start == "manual":
+            await self._started.wait()
+
+    def _teams_ready(self) -> bool:
+        return not self._missing()
+
+    def _missing(self) -> list[str]:
+        missing = []
+        for team, setup in self.game.teams.items():
+            clients = [c for c in self.clients if c.team is team and not c.closed]
+            robots = {c.robot for c in clients if c.role == "robot"}
+            expected = {r.name for r in self.game.robots.values() if r.team is team}
+            central = any(c.role == "central" for c in clients)
+            if not central and not (expected and robots >= expected):
+                missing.append(f"{setup.name} ({team})")
+        return missing
+
+    def _start_game(self) -> None:
+        self.game.start()
+        for team, record in self.game.agents.items():
+            if any(c.team is team and not c.closed for c in self.clients):
+                record.status = AgentStatus.OK
+            else:
+                record.message = "no agent connected before the start"
+        assert self._loop is not None
+        self._t0 = self._loop.time()
+
+    def _finish(self) -> dict[str, Any]:
+        for team, record in self.game.agents.items():
+            team_clients = [c for c in self.clients if c.team is team]
+            record.extra["skipped_steps"] = sum(c.skipped_steps for c in team_clients)
+            record.extra["clients"] = len(team_clients)
+        report = self.game.report()
+        report["refbox"] = {
+            "time_mode": self.settings.time_mode,
+            "time_scale": self.settings.time_scale,
+        }
+        self.report = report
+        for client in self.clients:
+            if client.role == "controller":
+                client.send(msg.notification(GAME_OVER, {"report": report}))
+        return report
+
+    # ------------------------------------------------------------------
+    # Time
+    # ------------------------------------------------------------------
+    async def _run_lockstep(self) -> None:
+        game = self.game
+        while game.phase is not GamePhase.POST_GAME:
+            for _ in range(game.config.max_rounds_per_instant):
+                awaited = self._flush(wait=True)
+                if not awaited:
+                    break
+                await self._await_syncs(awaited)
+                self._apply_deferred()
+                game.engine.run_due()
+            if not game.engine.run_instant():
+                break
+
+    async def _await_syncs(self, clients: list[Client]) -> None:
+        waiting = [c for c in clients if not c.closed]
+        if not waiting:
+            return
+        try:
+            await asyncio.wait_for(
+                asyncio.gather(*(c.synced.wait() for c in waiting)), self.settings.step_timeout
+            )
+        except TimeoutError:
+            for client in waiting:
+                if client.awaiting_sync:
+                    client.awaiting_sync = False
+                    client.skipped_steps += 1
+
+    def _apply_deferred(self) -> None:
+        """Apply the step's game-changing requests: cyan's, then magenta's."""
+        for team in self.game.teams:
+            for client in self.clients:
+                if client.team is not team:
+                    continue
+                requests, client.deferred = client.deferred, []
+                for request in requests:
+                    response = self.game.handle_request(team, request)
+                    if response is not None:
+                        client.send(response)
+
+    def _game_time_now(self) -> float:
+        assert self._loop is not None
+        return (self._loop.time() - self._t0) * self.settings.time_scale
+
+    async def _run_realtime(self) -> None:
+        game = self.game
+        while game.phase is not GamePhase.POST_GAME:
+            self._advance_realtime()
+            if game.phase is GamePhase.POST_GAME:
+                break
+            next_time = game.engine.next_time()
+            delay = 1.0 if next_time is None else (next_time - game.now) / self.settings.time_scale
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), max(delay, 0.0))
+
+    def _advance_realtime(self) -> None:
+        game = self.game
+        target = self._game_time_now()
+        while game.phase is not GamePhase.POST_GAME:
+            next_time = game.engine.next_time()
+            if next_time is None or next_time > target:
+                break
+            game.engine.run_instant()
+            self._flush(wait=False)
+        if game.phase is not GamePhase.POST_GAME:
+            game.engine.run_until(target)
+
+    # ------------------------------------------------------------------
+    # Messages out
+    # ------------------------------------------------------------------
+    def _flush(self, wait: bool) -> list[Client]:
+        """Send each team its news and a step; return the clients to wait for."""
+        awaited = []
+        now = self.game.now
+        for team in self.game.teams:
+            messages = self.game.collect_messages(team)
+            if not messages:
+                continue
+            step = msg.notification(STEP, {"game_time": round(now, 3)})
+            for client in self.clients:
+                if client.team is not team or client.closed:
+                    continue
+                for message in self._visible(client, messages):
+                    client.send(message)
+                client.send(step)
+                if wait and now >= client.sync_until:
+                    client.awaiting_sync = True
+                    client.synced.clear()
+                    awaited.append(client)
+        return awaited
+
+    @staticmethod
+    def _visible(client: Client, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """A robot client hears the team's news but only its own robot's skills."""
+        if client.role != "robot":
+            return messages
+        return [
+            m
+            for m in messages
+            if m.get("method") != msg.SKILL_STATUS or m["params"].get("robot") == client.robot
+        ]
+
+    @staticmethod
+    async def _drain(client: Client) -> None:
+        if client.closed:
+            return
+        with contextlib.suppress(ConnectionError, TimeoutError):
+            await asyncio.wait_for(client.writer.drain(), 1.0)
+
+    # ------------------------------------------------------------------
+    # Messages in
+    # ------------------------------------------------------------------
+    async def _serve_client(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        task = asyncio.current_task()
+        if task is not None:
+            self._handlers.add(task)
+            task.add_done_callback(self._handlers.discard)
+        peer = str(writer.get_extra_info("peername"))
+        client = Client(writer, peer, tokens=self.settings.rate_burst)
+        assert self._loop is not None
+        client.last_refill = self._loop.time()
+        self.clients.append(client)
+        lines = LineBuffer(self.settings.max_line_bytes)
+        try:
+            while not client.closed:
+                data = await reader.read(READ_CHUNK)
+                if not data:
+                    break
+                for item in lines.feed(data):
+                    if isinstance(item, WireError):
+                        client.send(msg.error(item.request_id, item.code, item.message))
+                        continue
+                    self._receive(client, item)
+                    if client.closed:
+                        break
+                await self._drain(client)
+        except (ConnectionError, asyncio.IncompleteReadError):
+            pass
+        finally:
+            client.close()
+            self._client_gone(client)
+
+    def _receive(self, client: Client, line: bytes) -> None:
+        try:
+            message = decode(line)
+        except WireError as error:
+            client.send(msg.error(error.request_id, error.code, error.message))
+            return
+        request_id = message.get("id")
+        method = message.get("method")
+        if not isinstance(method, str):
+            if "result" in message or "error" in message:
+                return  # a response from the client: nothing asked it
+            client.send(msg.error(request_id, msg.INVALID_REQUEST, "a request needs a method"))
+            return
+        if not self._take_token(client):
+            client.send(msg.error(request_id, msg.RATE_LIMITED, "rate limit exceeded; slow down"))
+            return
+        if method == HELLO:
+            self._hello(client, request_id, message.get("params"))
+        elif not client.role:
+            client.send(msg.error(request_id, msg.INVALID_REQUEST, "send hello first"))
+        elif client.role == "controller":
+            self._controller_request(client, request_id, method)
+        else:
+            self._team_request(client, message)
+
+    def _take_token(self, client: Client) -> bool:
+        assert self._loop is not None
+        now = self._loop.time()
+        elapsed, client.last_refill = now - client.last_refill, now
+        client.tokens = min(
+            self.settings.rate_burst, client.tokens + elapsed * self.settings.rate_limit
+        )
+        if client.tokens < 1.0:
+            return False
+        client.tokens -= 1.0
+        return True
+
+    def _hello(self, client: Client, request_id: Any, params: Any) -> None:
+        def refuse(code: int, text: str, close: bool = False) -> None:
+            client.send(msg.error(request_id, code, text))
+            if close:
+                client.close()
+
+        if client.role:
+            return refuse(msg.INVALID_REQUEST, "hello was already said on this connection")
+        if not isinstance(params, dict):
+            return refuse(msg.INVALID_PARAMS, "hello needs params {team, color, key, role}")
+        role = params.get("role", "central")
+        if role == "controller":
+            if self.settings.control_key and params.get("key") != self.settings.control_key:
+                return refuse(msg.FORBIDDEN, "wrong controller key", close=True)
+            client.role = role
+            client.send(msg.result(request_id, self._status()))
+            return None
+        if role not in ("central", "robot"):
+            return refuse(msg.INVALID_PARAMS, "role must be central, robot or controller")
+        color = params.get("color")
+        if color not in ("CYAN", "MAGENTA"):
+            return refuse(msg.INVALID_PARAMS, "color must be CYAN or MAGENTA")
+        team = Team(color)
+        setup = self.game.teams.get(team)
+        if setup is None:
+            return refuse(msg.INVALID_PARAMS, f"no {team} team in this game", close=True)
+        if params.get("team") != setup.name:
+            return refuse(
+                msg.FORBIDDEN,
+                f"{team} is played by {setup.name!r}, not {params.get('team')!r}",
+                close=True,
+            )
+        if params.get("key") != self.keys[team]:
+            return refuse(msg.FORBIDDEN, f"wrong crypto key for {setup.name}", close=True)
+        robot = ""
+        if role == "robot":
+            robot = params.get("robot", "")
+            own = [r.name for r in self.game.robots.values() if r.team is team]
+            if robot not in own:
+                return refuse(msg.INVALID_PARAMS, f"robot must be one of {', '.join(own)}")
+        client.role, client.team, client.robot = role, team, robot
+        hello = self.game.referee.hello(team)
+        hello.update(
+            role=role,
+            robot=robot,
+            time_mode=self.settings.time_mode,
+            time_scale=self.settings.time_scale,
+            step_timeout=self.settings.step_timeout,
+        )
+        client.send(msg.result(request_id, hello))
+        record = self.game.agents.get(team)
+        if record is not None and record.status in (AgentStatus.MISSING, AgentStatus.DISCONNECTED):
+            record.status, record.message = AgentStatus.OK, ""
+        if self.settings.start == "auto" and self._teams_ready():
+            self._started.set()
+        return None
+
+    def _status(self) -> dict[str, Any]:
+        game = self.game
+        return {
+            "phase": str(game.phase),
+            "game_time": round(game.now, 3),
+            "teams": {str(t): s.name for t, s in game.teams.items()},
+            "connected": sorted(
+                f"{c.team}:{c.role}{':' + c.robot if c.robot else ''}"
+                for c in self.clients
+                if c.team is not None and not c.closed
+            ),
+            "missing": self._missing(),
+            "port": self.port,
+        }
+
+    def _controller_request(self, client: Client, request_id: Any, method: str) -> None:
+        if method == "status":
+            client.send(msg.result(request_id, self._status()))
+        elif method == "start_game":
+            self._started.set()
+            client.send(msg.result(request_id, {"starting": True}))
+        else:
+            client.send(
+                msg.error(request_id, msg.METHOD_NOT_FOUND, f"unknown controller method {method!r}")
+            )
+
+    def _team_request(self, client: Client, message: dict[str, Any]) -> None:
+        assert client.team is not None
+        method = message["method"]
+        request_id = message.get("id")
+        if method == msg.SYNC:
+            self._sync(client, request_id, message.get("params"))
+            return
+        params = message.get("params")
+        if (
+            client.role == "robot"
+            and method in ROBOT_SCOPED
+            and isinstance(params, dict)
+            and params.get("robot") != client.robot
+        ):
+            client.send(
+                msg.error(request_id, msg.FORBIDDEN, f"this connection drives {client.robot} only")
+            )
+            return
+        in_play = self.game.phase is GamePhase.PRODUCTION
+        if self.settings.time_mode == "lockstep" and in_play and method in CHANGES_THE_GAME:
+            client.deferred.append(message)
+            return
+        if self.settings.time_mode == "realtime" and in_play:
+            self._advance_realtime()
+        response = self.game.handle_request(client.team, message)
+        if response is not None:
+            client.send(response)
+        if self.settings.time_mode == "realtime":
+            self._flush(wait=False)
+            self._wake.set()
+
+    def _sync(self, client: Client, request_id: Any, params: Any) -> None:
+        until = params.get("until") if isinstance(params, dict) else None
+        if until is not None and not isinstance(until, int | float):
+            client.send(msg.error(request_id, msg.INVALID_PARAMS, "until must be a game time"))
+            return
+        client.sync_until = float(until) if until is not None else -1.0
+        client.awaiting_sync = False
+        client.synced.set()
+        if request_id is not None:
+            client.send(msg.result(request_id, {"game_time": round(self.game.now, 3)}))
+
+    def _client_gone(self, client: Client) -> None:
+        team = client.team
+        if team is None or self.game.phase is not GamePhase.PRODUCTION:
+            return
+        if any(c.team is team and not c.closed for c in self.clients):
+            return
+        record = self.game.agents.get(team)
+        if record is not None and record.status is AgentStatus.OK:
+            record.status = AgentStatus.DISCONNECTED
+            record.message = f"disconnected at {self.game.now:.1f} s"
+            self.game.log_event(
+                "agent_status", team=str(team), status=str(record.status), message=record.message
+            )

@@ -1,0 +1,126 @@
+"""Configuration of one refbox run, from defaults, a YAML file, the
+environment and flags, in that order of precedence (flags win).
+
+Every field has a unit and a reason; `RefboxSettings.merged` is what the
+`rcll-refbox` command calls. The simulator's own rules options go in
+`rules` (see `sim_ctrl.sim.config.RulesConfig`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+DEFAULT_PORT = 4444
+"""The seed's refbox service port."""
+DEFAULT_KEY = "randomkey"
+"""The crypto key a team fragment gets when it sets none (seed §13.3)."""
+ENV_PREFIX = "RCLL_REFBOX_"
+
+
+@dataclass(frozen=True)
+class RefboxSettings:
+    team_cyan: str = ""
+    """Cyan team name; empty: no cyan team."""
+    key_cyan: str = DEFAULT_KEY
+    team_magenta: str = ""
+    """Magenta team name; empty: a single-team game."""
+    key_magenta: str = DEFAULT_KEY
+    robots_cyan: int = 3
+    robots_magenta: int = 3
+    seed: int = 1
+    time_mode: str = "lockstep"
+    """lockstep: time moves when every agent synced; realtime: game time = scale x wall time."""
+    time_scale: float = 1.0
+    """Game seconds per wall second in realtime mode."""
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_PORT
+    report: str = ""
+    """File to write the game report to (it is also the last line of stdout)."""
+    start: str = "auto"
+    """auto: start when every team's agent is connected (or start_timeout passed);
+    manual: wait for a controller's start_game."""
+    start_timeout: float = 60.0
+    """Wall seconds to wait for the agents before starting without them."""
+    step_timeout: float = 2.0
+    """Wall seconds an agent may take to sync one lockstep step before it is skipped."""
+    max_line_bytes: int = 64 * 1024
+    """Longest request line accepted, bytes."""
+    rate_limit: float = 2000.0
+    """Requests per wall second a client may send on average (token bucket)."""
+    rate_burst: float = 5000.0
+    """Requests a client may send at once before the rate limit applies."""
+    control_key: str = ""
+    """Key a controller must present in hello; empty: any local controller may connect."""
+    rules: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the simulator's rules configuration."""
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def merged(
+        cls,
+        *,
+        config_file: Path | None = None,
+        environ: Mapping[str, str] | None = None,
+        flags: Mapping[str, Any] | None = None,
+    ) -> RefboxSettings:
+        """Defaults < YAML file < environment (RCLL_REFBOX_<FIELD>) < flags (non-None).
+
+        Raises:
+            ValueError: an unknown key, a value of the wrong type, a bad mode.
+        """
+        values: dict[str, Any] = {}
+        if config_file is not None:
+            data = yaml.safe_load(config_file.read_text(encoding="utf-8")) or {}
+            if not isinstance(data, dict):
+                raise ValueError(f"{config_file}: expected a mapping of settings")
+            values.update({str(k).replace("-", "_"): v for k, v in data.items()})
+        environ = os.environ if environ is None else environ
+        for name in cls.field_names():
+            raw = environ.get(ENV_PREFIX + name.upper())
+            if raw is not None and name != "rules":
+                values[name] = raw
+        values.update({k: v for k, v in (flags or {}).items() if v is not None})
+        unknown = sorted(set(values) - set(cls.field_names()))
+        if unknown:
+            raise ValueError(f"unknown refbox setting(s): {', '.join(unknown)}")
+        return cls(**{name: _coerce(name, value) for name, value in values.items()})
+
+    def __post_init__(self) -> None:
+        if self.time_mode not in ("lockstep", "realtime"):
+            raise ValueError(f"time_mode must be lockstep or realtime, not {self.time_mode!r}")
+        if self.start not in ("auto", "manual"):
+            raise ValueError(f"start must be auto or manual, not {self.start!r}")
+        if self.time_scale <= 0:
+            raise ValueError("time_scale must be more than 0")
+        if not self.team_cyan and not self.team_magenta:
+            raise ValueError("at least one team name is needed (team_cyan or team_magenta)")
+        for name in ("robots_cyan", "robots_magenta"):
+            if not 0 <= getattr(self, name) <= 3:
+                raise ValueError(f"{name} must be 0..3")
+
+
+def _coerce(name: str, value: Any) -> Any:
+    default = {f.name: f for f in fields(RefboxSettings)}[name].default
+    if name == "rules":
+        if not isinstance(value, dict):
+            raise ValueError("rules must be a mapping of rules options")
+        return value
+    try:
+        if isinstance(default, bool):
+            return value if isinstance(value, bool) else str(value).lower() in ("1", "true", "yes")
+        if isinstance(default, int):
+            return int(value)
+        if isinstance(default, float):
+            return float(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"refbox setting {name}: {error}") from error
+    return "" if value is None else str(value)
