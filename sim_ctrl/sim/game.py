@@ -179,9 +179,11 @@ class Game:
                 self.engine.schedule_at(period.start, machine.go_down)
                 self.engine.schedule_at(period.end, machine.come_up)
         self.engine.schedule_at(self.config.production_time, self._production_time_over)
-        self.engine.schedule(0.0, self._tick)
+        self.engine.schedule(self.config.game_state_period, self._tick)
         for team in self.teams:
-            self._dirty[team].update({msg.MACHINE_INFO, msg.RING_INFO, msg.ROBOT_INFO})
+            self._dirty[team].update(
+                {msg.GAME_STATE, msg.MACHINE_INFO, msg.ORDER_INFO, msg.RING_INFO, msg.ROBOT_INFO}
+            )
 
     def _tick(self) -> None:
         if self.phase is GamePhase.POST_GAME:
