@@ -153,6 +153,10 @@ class OrderSpec:
     allow_overtime: bool = False
 
 
+STANDARD_PRODUCTION_TIME = 900
+"""The production time the §6.2 table is written for, game seconds."""
+
+
 def order_schedule(config: RulesConfig) -> tuple[OrderSpec, ...]:
     """The eight order rows of rules §6.2, with the phase lengths taken from `config`.
 
@@ -166,15 +170,22 @@ def order_schedule(config: RulesConfig) -> tuple[OrderSpec, ...]:
     """
     p = int(config.production_time)
     ot = int(config.overtime)
-    c0_duration, c0_lead = (60, 180), (120, 240)
+    # The table is written for 900 s; a shorter or longer production phase (a
+    # quick test game, say) scales every time in it by p / 900.
+    factor = p / STANDARD_PRODUCTION_TIME
+
+    def span(low: int, high: int) -> tuple[int, int]:
+        return (round(low * factor), round(high * factor))
+
+    c0_duration, c0_lead = span(60, 180), span(120, 240)
     return (
         OrderSpec(1, Complexity.C0, 1, (0, 0), (p, p), (p, p)),
-        OrderSpec(2, Complexity.C0, 1, (200, 400), c0_duration, c0_lead),
-        OrderSpec(3, Complexity.C0, 2, (300, 700), c0_duration, c0_lead),
-        OrderSpec(4, Complexity.C0, 1, (700, p), c0_duration, c0_lead),
-        OrderSpec(5, Complexity.C1, 1, (500, 700), (90, 150), (300, 500)),
-        OrderSpec(6, Complexity.C2, 1, (600, 720), (120, 180), (480, 780)),
-        OrderSpec(7, Complexity.C3, 1, (600, 720), (120, 180), (p, p)),
+        OrderSpec(2, Complexity.C0, 1, span(200, 400), c0_duration, c0_lead),
+        OrderSpec(3, Complexity.C0, 2, span(300, 700), c0_duration, c0_lead),
+        OrderSpec(4, Complexity.C0, 1, (round(700 * factor), p), c0_duration, c0_lead),
+        OrderSpec(5, Complexity.C1, 1, span(500, 700), span(90, 150), span(300, 500)),
+        OrderSpec(6, Complexity.C2, 1, span(600, 720), span(120, 180), span(480, 780)),
+        OrderSpec(7, Complexity.C3, 1, span(600, 720), span(120, 180), (p, p)),
         OrderSpec(8, Complexity.C0, 1, (p, p), (ot, ot), (0, 0), allow_overtime=True),
     )
 
@@ -271,7 +282,8 @@ def parameterize(rng: random.Random, config: RulesConfig) -> GameParameters:
     for machine_type in DOWN_TYPES:
         machine = f"{machine_type}{rng.randint(1, 2)}"
         duration = rng.randint(*config.down_duration)
-        start = rng.randint(1, production_time - duration)
+        duration = min(duration, max(production_time // 3, 1))  # short test games
+        start = rng.randint(1, max(production_time - duration, 1))
         down_periods.append(DownPeriod(machine, start, start + duration))
 
     params = GameParameters(rs_colors, ring_requirements, orders, down_periods)
