@@ -211,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         mean = statistics.mean(totals)
         goal = GOALS_MEAN[agent]
         ok &= mean >= goal
+        if agent == "greedy":
+            ok &= with_rings * 2 > len(totals)  # a C1-C3 product in most games
         print(
             f"   {agent:<8} {mean:>6.1f} {min(totals):>4} {max(totals):>4}  "
             + " ".join(f"{products.get(c, 0):>3}" for c in ("C0", "C1", "C2", "C3"))
