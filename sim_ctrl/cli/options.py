@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 
@@ -39,3 +40,46 @@ def parse_rules(settings: list[str]) -> ParsedRules:
         return ParsedRules(RulesConfig.from_dict(overrides), overrides)
     except (TypeError, ValueError) as error:
         raise typer.BadParameter(str(error), param_hint="--rule") from error
+
+
+# ---- options shared by the tournament commands (STYLE rule 7) --------------
+def db_option_help() -> str:
+    return "Job store: sqlite:///path, a file path, or mongodb://host/db [env SIM_CTRL_DB]."
+
+
+DbOption = Annotated[
+    str | None,
+    typer.Option("--db", envvar="SIM_CTRL_DB", help=db_option_help(), show_default=False),
+]
+TemplatesOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--templates",
+        envvar="SIM_CTRL_TEMPLATES",
+        help="Folder with game.yaml.j2 and team-*.j2 [env SIM_CTRL_TEMPLATES].",
+        show_default=False,
+    ),
+]
+BackendOption = Annotated[
+    str,
+    typer.Option(
+        "--backend",
+        envvar="SIM_CTRL_BACKEND",
+        help="local, docker or kubernetes [env SIM_CTRL_BACKEND].",
+    ),
+]
+
+
+def resolve_db(value: str | None) -> str:
+    from sim_ctrl.config import default_db_url
+
+    return value or default_db_url()
+
+
+def resolve_templates(value: Path | None) -> Path:
+    from sim_ctrl.config import default_templates_dir
+
+    path = value or default_templates_dir()
+    if not path.is_dir():
+        raise typer.BadParameter(f"no such folder: {path}", param_hint="--templates")
+    return path

@@ -1,0 +1,52 @@
+"""Defaults of the orchestration side, in one place, each with its unit and reason.
+
+Commands take these as option defaults; every shared option can also be set
+with a `SIM_CTRL_*` environment variable (the names below).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import platformdirs
+
+ENV_DB = "SIM_CTRL_DB"
+ENV_TEMPLATES = "SIM_CTRL_TEMPLATES"
+ENV_BACKEND = "SIM_CTRL_BACKEND"
+ENV_LOGS = "SIM_CTRL_LOGS"
+
+MAX_TRIES = 3
+"""Attempts per job before it is `failed` (DESIGN: up to three tries)."""
+LEASE_SECONDS = 60.0
+"""Wall seconds a claim stays valid without a heartbeat; then any runner may reclaim."""
+HEARTBEAT_SECONDS = 15.0
+"""Wall seconds between heartbeats while a game runs (a quarter of the lease)."""
+RETRY_BACKOFF_SECONDS = 30.0
+"""Wall seconds before a job whose last try failed is claimed again. The seed's
+runner waits 15 min for a cluster to settle; on one machine half a minute is
+enough for a port or a process to clear."""
+GAME_TIMEOUT_SECONDS = 300.0
+"""Wall seconds a game may take before the attempt counts as failed (a lockstep
+game takes about a second; a realtime game at scale 1 needs 20 minutes: raise it)."""
+TEARDOWN_TIMEOUT_SECONDS = 10.0
+"""Wall seconds a backend waits for containers to stop before killing them."""
+KUBERNETES_VERSION = "1.37.0"
+"""Kubernetes version rendered manifests are validated against (kubernetes-validate)."""
+REFBOX_PORT = 4444
+"""The refbox service port (seed templates)."""
+JOB_NAME_DIGITS = 6
+"""Job names are T:000001:A-vs-B."""
+
+
+def default_db_url() -> str:
+    """The embedded default store: an SQLite file in the user's data directory."""
+    return f"sqlite:///{Path(platformdirs.user_data_dir('sim_ctrl')) / 'jobs.sqlite'}"
+
+
+def default_templates_dir() -> Path:
+    """The templates shipped with sim_ctrl (the repository's templates/ folder)."""
+    return Path(__file__).resolve().parent.parent / "templates"
+
+
+def default_logs_dir() -> Path:
+    return Path(platformdirs.user_data_dir("sim_ctrl")) / "logs"

@@ -1,0 +1,1 @@
+"""Backends run the Kubernetes objects of one game: local processes, Docker, Kubernetes."""

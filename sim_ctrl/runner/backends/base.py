@@ -1,0 +1,90 @@
+"""The backend interface the controller drives, written once for all backends.
+
+A backend gets the rendered Kubernetes objects of one game (Pods, Services,
+ConfigMaps as plain dicts) and runs them: `launch` starts everything and
+returns a handle, `wait` blocks until the `sufficient_containers` (seed
+§13: the game is over when those have terminated) have ended or a timeout
+passes, `logs` returns a container's output, `teardown` stops and removes
+whatever is left and always runs. Backends raise `PermanentError` (retrying
+cannot help: an image with no local command) or `TemporaryError` (the next
+try may work).
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any
+
+Manifest = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class GameContext:
+    """Who the objects belong to."""
+
+    job_name: str
+    namespace: str
+    """A DNS-1123 name unique per game (and per try), e.g. sim-t-000007-1."""
+
+
+@dataclass
+class ContainerOutcome:
+    pod: str
+    container: str
+    state: str
+    """"running", "terminated", "waiting" or "failed-to-start"."""
+    exit_code: int | None = None
+    reason: str = ""
+
+    @property
+    def key(self) -> str:
+        return f"{self.pod}/{self.container}"
+
+
+@dataclass
+class WaitOutcome:
+    finished: bool
+    """True when every sufficient container has terminated."""
+    timed_out: bool
+    containers: list[ContainerOutcome] = field(default_factory=list)
+
+    def container(self, name: str) -> ContainerOutcome | None:
+        """Find by "pod/container" or by container name alone."""
+        for outcome in self.containers:
+            if name in (outcome.key, outcome.container):
+                return outcome
+        return None
+
+
+class Handle:
+    """What `launch` returns; only its backend looks inside."""
+
+    context: GameContext
+
+
+class Backend(abc.ABC):
+    name = "backend"
+
+    @abc.abstractmethod
+    def launch(self, objects: list[Manifest], context: GameContext) -> Handle:
+        """Create and start the game's objects.
+
+        Raises:
+            PermanentError: the objects cannot run on this backend at all.
+            TemporaryError: starting failed in a way a retry may fix.
+        """
+
+    @abc.abstractmethod
+    def wait(
+        self, handle: Handle, sufficient_containers: list[str], timeout: float
+    ) -> WaitOutcome:
+        """Block until the sufficient containers terminated or `timeout` wall seconds."""
+
+    @abc.abstractmethod
+    def logs(self, handle: Handle, pod: str, container: str) -> str:
+        """The container's output so far (stdout and stderr)."""
+
+    @abc.abstractmethod
+    def teardown(self, handle: Handle) -> None:
+        """Stop and remove everything of the game; never raises for what is already gone."""

@@ -1,0 +1,1 @@
+"""The work queue and report storage: `JobStore` with SQLite (default) and MongoDB."""

@@ -1,0 +1,154 @@
+"""The `JobStore` contract that every store implements identically.
+
+Semantics (DESIGN "Job states", issue 4):
+- job names are unique; a tournament is stored whole or not at all;
+- `claim` is one atomic operation: it first settles expired leases (an
+  expired running job counts as a failed try: back to pending, or failed
+  after max_tries), then takes the first pending job (by name) that is not
+  in its retry backoff, sets it running with a fresh claim token and a
+  lease, and counts the try;
+- `heartbeat`, `complete` and `fail` act only for the current token;
+- a completed job has exactly one report.
+
+`open_store(url)` picks the implementation: `sqlite:///path` (or a plain
+path) or `mongodb://...`. Called by the CLI and the runner; the contract
+tests in tests/test_store_contract.py run against every store.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from sim_ctrl.jobs.model import Claim, Job, JobParams, JobState
+
+
+class JobStore(abc.ABC):
+    """A queue of game jobs and their reports."""
+
+    # ---- writing jobs -------------------------------------------------
+    @abc.abstractmethod
+    def reserve_numbers(self, tournament: str, count: int) -> int:
+        """Atomically reserve `count` consecutive job numbers of `tournament`;
+        return the first (numbers start at 1 and are never reused)."""
+
+    @abc.abstractmethod
+    def add_jobs(self, jobs: Sequence[Job]) -> None:
+        """Store all of `jobs` or none (a duplicate name stores nothing).
+
+        Raises:
+            DuplicateJobError: a name exists already (nothing was stored).
+        """
+
+    @abc.abstractmethod
+    def tournament_exists(self, tournament: str) -> bool: ...
+
+    @abc.abstractmethod
+    def tournaments(self) -> list[str]: ...
+
+    # ---- reading -----------------------------------------------------------
+    @abc.abstractmethod
+    def get(self, name: str) -> Job | None: ...
+
+    @abc.abstractmethod
+    def list_jobs(
+        self, tournament: str | None = None, states: Iterable[JobState] | None = None
+    ) -> list[Job]:
+        """Jobs sorted by name."""
+
+    @abc.abstractmethod
+    def counts(self, tournament: str | None = None) -> dict[JobState, int]:
+        """How many jobs are in each state (all states present, maybe 0)."""
+
+    @abc.abstractmethod
+    def report(self, name: str) -> dict[str, Any] | None:
+        """The game report of a completed job."""
+
+    @abc.abstractmethod
+    def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
+        """All reports of a tournament, by job name."""
+
+    # ---- the queue -------------------------------------------------------
+    @abc.abstractmethod
+    def claim(
+        self,
+        worker: str,
+        *,
+        tournament: str | None = None,
+        lease_seconds: float,
+        retry_backoff_seconds: float,
+        include_recently_failed: bool = False,
+        now: float | None = None,
+    ) -> Claim | None:
+        """Claim the next runnable job, or None when there is none right now."""
+
+    @abc.abstractmethod
+    def heartbeat(
+        self, name: str, token: str, lease_seconds: float, now: float | None = None
+    ) -> bool:
+        """Extend the lease; False if the token is no longer current."""
+
+    @abc.abstractmethod
+    def complete(
+        self, name: str, token: str, report: dict[str, Any], now: float | None = None
+    ) -> bool:
+        """Mark completed and store the report; False (nothing stored) if the
+        token is no longer current."""
+
+    @abc.abstractmethod
+    def fail(self, name: str, token: str, reason: str, now: float | None = None) -> JobState | None:
+        """Record a failed try: pending again (tries < max_tries) or failed.
+        Returns the new state, or None if the token is no longer current."""
+
+    # ---- operator actions ----------------------------------------------------
+    @abc.abstractmethod
+    def cancel(self, names: Iterable[str] | None = None, tournament: str | None = None) -> int:
+        """Cancel pending jobs (by name, or all of a tournament); return how many."""
+
+    @abc.abstractmethod
+    def update_params(self, name: str, params: JobParams) -> bool:
+        """Replace the parameters of a pending job; False if it is not pending."""
+
+    @abc.abstractmethod
+    def requeue(self, name: str, reason: str) -> bool:
+        """Send a completed or failed job back to pending with fresh tries,
+        dropping its report (print-results --requeue-invalid)."""
+
+    def close(self) -> None:  # noqa: B027 - a no-op unless a store holds connections
+        """Release connections."""
+
+
+class DuplicateJobError(Exception):
+    """A job name is taken already."""
+
+
+def open_store(url: str) -> JobStore:
+    """Open the store a URL names.
+
+    `sqlite:///abs/path.sqlite`, `sqlite://relative.sqlite` or a plain path
+    gives SQLite (the file and its folder are created); `mongodb://…` or
+    `mongodb+srv://…` gives MongoDB through pymongo (database from the URL
+    path, default `sim_ctrl`); `mongomock://` an in-memory MongoDB for tests.
+
+    Raises:
+        BadStoreUrlError: any other scheme, with the accepted forms.
+    """
+    from sim_ctrl.errors import BadStoreUrlError
+
+    if url.startswith(("mongodb://", "mongodb+srv://", "mongomock://")):
+        from sim_ctrl.store.mongo import MongoJobStore
+
+        return MongoJobStore.from_url(url)
+    if url.startswith("sqlite:"):
+        from sim_ctrl.store.sqlite import SqliteJobStore
+
+        return SqliteJobStore.from_url(url)
+    if "://" in url:
+        raise BadStoreUrlError(
+            f"unsupported store URL {url!r}: use sqlite:///path/to/jobs.sqlite, a file path, "
+            "or mongodb://host:port/database"
+        )
+    from sim_ctrl.store.sqlite import SqliteJobStore
+
+    return SqliteJobStore(url)
