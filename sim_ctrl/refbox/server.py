@@ -170,7 +170,8 @@ class RefboxServer:
             record.extra["skipped_steps"] = sum(c.skipped_steps for c in team_clients)
             record.extra["clients"] = len(team_clients)
         report = self.game.report()
-        report["refbox"] = {
+        # The report schema allows no new top-level keys; rules.extra is free-form.
+        report["rules"].setdefault("extra", {})["refbox"] = {
             "time_mode": self.settings.time_mode,
             "time_scale": self.settings.time_scale,
         }

@@ -1,0 +1,85 @@
+"""`run-game`: the per-game controller in the sim pod (the seed's run-game).
+
+Connects to the refbox as a controller, waits until every team's agent is
+connected (or `--start-timeout` passes), starts the game, waits for its end
+and prints the game report as the last line of stdout. Exit codes: 0 game
+played; 1 the refbox could not be reached or died before the game ended;
+2 no agent of any team connected (nothing to play: an infrastructure
+failure, so the job is retried).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Annotated, Any
+
+import typer
+
+from sim_ctrl.protocol.client import Connection, ProtocolError
+from sim_ctrl.refbox.settings import DEFAULT_PORT
+
+EXIT_REFBOX = 1
+EXIT_NOBODY = 2
+POLL_SECONDS = 0.2
+
+
+def run_game(
+    host: Annotated[str, typer.Option(envvar="RCLL_REFBOX_HOST", help="Refbox host.")] = (
+        "127.0.0.1"
+    ),
+    port: Annotated[int, typer.Option(envvar="RCLL_REFBOX_PORT", help="Refbox port.")] = (
+        DEFAULT_PORT
+    ),
+    key: Annotated[str, typer.Option(help="The refbox's controller key, if it has one.")] = "",
+    connect_timeout: Annotated[
+        float, typer.Option(help="Wall seconds to keep trying to reach the refbox.")
+    ] = 60.0,
+    start_timeout: Annotated[
+        float, typer.Option(help="Wall seconds to wait for the agents before starting.")
+    ] = 60.0,
+    game_timeout: Annotated[
+        float, typer.Option(help="Wall seconds the game may take once started.")
+    ] = 3600.0,
+) -> None:
+    """Wait for the agents, start the game, print its report."""
+
+    def fail(code: int, text: str) -> typer.Exit:
+        typer.echo(f"run-game: {text}", err=True)
+        return typer.Exit(code)
+
+    try:
+        connection = Connection(host, port, connect_timeout)
+    except OSError as error:
+        raise fail(EXIT_REFBOX, f"cannot reach the refbox at {host}:{port}: {error}") from error
+    try:
+        status: dict[str, Any] = connection.call("hello", {"role": "controller", "key": key})
+        deadline = time.monotonic() + start_timeout
+        while status["missing"] and time.monotonic() < deadline:
+            time.sleep(POLL_SECONDS)
+            status = connection.call("status")
+        if status["missing"]:
+            if not status["connected"]:
+                raise fail(EXIT_NOBODY, f"no agent connected within {start_timeout:g} s")
+            typer.echo(f"run-game: starting without {', '.join(status['missing'])}", err=True)
+        connection.call("start_game")
+        deadline = time.monotonic() + game_timeout
+        while time.monotonic() < deadline:
+            message = connection.receive()
+            if message is None:
+                raise fail(EXIT_REFBOX, "the refbox closed the connection before the game ended")
+            if message.get("method") == "game_over":
+                sys.stdout.write(json.dumps(message["params"]["report"]) + "\n")
+                sys.stdout.flush()
+                return
+        raise fail(EXIT_REFBOX, f"the game did not end within {game_timeout:g} s")
+    except (ConnectionError, ProtocolError) as error:
+        raise fail(EXIT_REFBOX, f"lost the refbox: {error}") from error
+    finally:
+        connection.close()
+
+
+def main() -> None:
+    """Console script `run-game`."""
+    typer.run(run_game)
