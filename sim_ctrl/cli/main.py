@@ -19,6 +19,8 @@ from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.cli.agent import agent as agent_command
 from sim_ctrl.cli.options import parse_rules
 from sim_ctrl.cli.refbox import refbox as refbox_command
+from sim_ctrl.cli.rungame import run_game as run_game_command
+from sim_ctrl.cli.watch import watch as watch_command
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import summary_lines, validate_report
 
@@ -92,6 +94,8 @@ def play(
 
 app.command("refbox")(refbox_command)
 app.command("agent")(agent_command)
+app.command("run-game")(run_game_command)
+app.command("watch")(watch_command)
 
 
 if __name__ == "__main__":  # pragma: no cover

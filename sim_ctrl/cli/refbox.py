@@ -12,7 +12,6 @@ import dataclasses
 import json
 import logging
 import sys
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -91,7 +90,6 @@ def refbox(
     except ValueError as error:
         typer.echo(f"rcll-refbox: {error}", err=True)
         raise typer.Exit(2) from error
-    started = datetime.now(UTC)
     try:
         result = asyncio.run(server.run())
     except OSError as error:
@@ -99,8 +97,6 @@ def refbox(
             f"rcll-refbox: cannot listen on {settings.host}:{settings.port}: {error}", err=True
         )
         raise typer.Exit(1) from error
-    result["start-time"] = started.isoformat(timespec="seconds")
-    result["end-time"] = datetime.now(UTC).isoformat(timespec="seconds")
     line = json.dumps(result, separators=(",", ":"))
     if settings.report:
         Path(settings.report).write_text(line + "\n", encoding="utf-8")

@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import logging
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import Any
 
 from sim_ctrl.protocol import messages as msg
@@ -35,6 +36,7 @@ log = logging.getLogger(__name__)
 HELLO = "hello"
 STEP = "step"
 GAME_OVER = "game_over"
+POINTS = "points"
 MAX_WRITE_BUFFER = 16 * 1024 * 1024
 """A client that lets this much output pile up unread is dropped (bytes)."""
 READ_CHUNK = 64 * 1024
@@ -68,7 +70,7 @@ class Client:
             return
         if self.writer.transport.get_write_buffer_size() > MAX_WRITE_BUFFER:
             log.warning("%s does not read its messages; dropping it", self.peer)
-            self.close()
+            self.abort()
             return
         self.writer.write(encode(message))
 
@@ -77,6 +79,12 @@ class Client:
             self.closed = True
             self.synced.set()
             self.writer.close()
+
+    def abort(self) -> None:
+        """Close now, discarding unsent output: a graceful close would wait for a
+        client that does not read forever, and leak its socket."""
+        self.close()
+        self.writer.transport.abort()
 
 
 class RefboxServer:
@@ -95,6 +103,9 @@ class RefboxServer:
         self._t0 = 0.0
         self.report: dict[str, Any] | None = None
         self._handlers: set[asyncio.Task[None]] = set()
+        self._started_at: str | None = None
+        self._points_told = 0
+        self._state_told: tuple[int, str, int] | None = None
 
     @staticmethod
     def _team(name: str, robots: int) -> TeamSetup | None:
@@ -124,7 +135,10 @@ class RefboxServer:
             server.close()
             for client in list(self.clients):
                 await self._drain(client)
-                client.close()
+                if client.writer.transport.get_write_buffer_size():
+                    client.abort()  # it did not read its last messages in time
+                else:
+                    client.close()
             if self._handlers:
                 # Let each handler see its connection close rather than be cancelled.
                 await asyncio.wait(self._handlers, timeout=2.0)
@@ -163,6 +177,7 @@ class RefboxServer:
                 record.message = "no agent connected before the start"
         assert self._loop is not None
         self._t0 = self._loop.time()
+        self._started_at = datetime.now(UTC).isoformat(timespec="seconds")
 
     def _finish(self) -> dict[str, Any]:
         for team, record in self.game.agents.items():
@@ -170,6 +185,8 @@ class RefboxServer:
             record.extra["skipped_steps"] = sum(c.skipped_steps for c in team_clients)
             record.extra["clients"] = len(team_clients)
         report = self.game.report()
+        report["start-time"] = self._started_at
+        report["end-time"] = datetime.now(UTC).isoformat(timespec="seconds")
         # The report schema allows no new top-level keys; rules.extra is free-form.
         report["rules"].setdefault("extra", {})["refbox"] = {
             "time_mode": self.settings.time_mode,
@@ -273,7 +290,29 @@ class RefboxServer:
                     client.awaiting_sync = True
                     client.synced.clear()
                     awaited.append(client)
+        self._tell_controllers()
         return awaited
+
+    def _tell_controllers(self) -> None:
+        """Controllers (run-game, sim-ctrl watch) follow the public game: the game
+        state once per game second or on change, and every point entry."""
+        watchers = [c for c in self.clients if c.role == "controller" and not c.closed]
+        if not watchers:
+            return
+        game = self.game
+        entries = game.scoreboard.entries[self._points_told :]
+        self._points_told += len(entries)
+        state = (int(game.now), str(game.phase), len(game.scoreboard.entries))
+        messages = [msg.notification(POINTS, e.to_report()) for e in entries]
+        if state != self._state_told:
+            self._state_told = state
+            any_team = next(iter(game.teams))
+            messages.append(
+                msg.notification(msg.GAME_STATE, game.referee.info(any_team, msg.GAME_STATE))
+            )
+        for client in watchers:
+            for message in messages:
+                client.send(message)
 
     @staticmethod
     def _visible(client: Client, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
