@@ -98,16 +98,20 @@ def report_schema() -> dict[str, Any]:
     return schema
 
 
+@lru_cache(maxsize=1)
+def _validator() -> Any:
+    import jsonschema
+
+    return jsonschema.Draft202012Validator(report_schema())
+
+
 def validate_report(report: dict[str, Any]) -> None:
     """Check a report against the schema.
 
     Raises:
         ValueError: the report does not match; the message says where.
     """
-    import jsonschema
-
-    validator = jsonschema.Draft202012Validator(report_schema())
-    errors = sorted(validator.iter_errors(report), key=lambda e: list(e.absolute_path))
+    errors = sorted(_validator().iter_errors(report), key=lambda e: list(e.absolute_path))
     if errors:
         first = errors[0]
         where = "/".join(str(p) for p in first.absolute_path) or "(top level)"

@@ -1,0 +1,350 @@
+"""`print-results`, `print-job-info` and `cancel-jobs`: reading and pruning a tournament.
+
+Thin commands (STYLE rule 7): each opens the store named by `--db`
+(`SIM_CTRL_DB`, default an SQLite file in the user's data directory), calls
+one library function (`sim_ctrl.results.standings.tournament_results`, the
+store's `get`/`report`, `cancel`) and prints plain-text tables
+(`sim_ctrl.results.format`) or JSON (`--format json`). Each is its own
+console script (`print_results_main` ...).
+
+Exit codes: 0 printed (also when the tournament has failed or pending jobs:
+they are listed, never dropped); 1 the store failed (`StoreError`); 2 bad
+input: no such tournament, team or job (the message lists what exists), a
+bad store URL, or conflicting options.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from enum import StrEnum
+from typing import Annotated, Any, NoReturn
+
+import typer
+
+from sim_ctrl.cli.options import DbOption, resolve_db
+from sim_ctrl.errors import PermanentError, StoreError
+from sim_ctrl.jobs.model import Job, JobState
+from sim_ctrl.results import format as fmt
+from sim_ctrl.results.standings import Results, result_problem, summary, tournament_results
+from sim_ctrl.sim.report import summary_lines, validate_report
+from sim_ctrl.store.base import JobStore, open_store
+
+log = logging.getLogger(__name__)
+
+EXIT_STORE = 1
+EXIT_USAGE = 2
+
+
+class OutputFormat(StrEnum):
+    TABLE = "table"
+    JSON = "json"
+
+
+FormatOption = Annotated[
+    OutputFormat,
+    typer.Option("--format", help="table (aligned plain text) or json.", case_sensitive=False),
+]
+
+
+def _usage_error(command: str, message: str) -> NoReturn:
+    typer.echo(f"{command}: {message}", err=True)
+    raise typer.Exit(EXIT_USAGE)
+
+
+@contextmanager
+def _store(db: str | None, command: str) -> Iterator[JobStore]:
+    """Open the store; a StoreError exits 1, a bad URL 2, and the store is closed."""
+    url = resolve_db(db)
+    try:
+        store = open_store(url)
+    except PermanentError as error:
+        _usage_error(command, str(error))
+    except StoreError as error:
+        typer.echo(f"{command}: {error}", err=True)
+        raise typer.Exit(EXIT_STORE) from error
+    try:
+        yield store
+    except StoreError as error:
+        typer.echo(f"{command}: {error}", err=True)
+        raise typer.Exit(EXIT_STORE) from error
+    finally:
+        store.close()
+
+
+def _tournament(store: JobStore, name: str | None, command: str, db: str | None) -> str:
+    """The tournament to read: `name`, or the store's only tournament."""
+    known = store.tournaments()
+    if name is None:
+        if len(known) == 1:
+            return known[0]
+        if not known:
+            _usage_error(command, f"no tournaments in the store {resolve_db(db)}")
+        _usage_error(command, f"name one with --tournament; tournaments: {', '.join(known)}")
+    if name not in known:
+        listed = ", ".join(known) if known else "none"
+        _usage_error(command, f"unknown tournament {name!r}; tournaments: {listed}")
+    return name
+
+
+def _dump(doc: Any) -> None:
+    typer.echo(json.dumps(doc, indent=1, sort_keys=False))
+
+
+# ---- print-results -------------------------------------------------------------------
+def print_results(
+    tournament: Annotated[
+        str | None,
+        typer.Option(
+            "--tournament",
+            "-t",
+            help="Tournament to report on (default: the store's only tournament).",
+            show_default=False,
+        ),
+    ] = None,
+    teams: Annotated[
+        bool, typer.Option("--teams", help="Print only the standings of the participating teams.")
+    ] = False,
+    individual_games: Annotated[
+        bool,
+        typer.Option(
+            "--individual-games", help="Print every game: score, winner, state and tries."
+        ),
+    ] = False,
+    requeue_invalid: Annotated[
+        bool,
+        typer.Option(
+            "--requeue-invalid",
+            help="Send completed games whose report is missing or invalid back to pending.",
+        ),
+    ] = False,
+    validate: Annotated[
+        bool,
+        typer.Option(
+            "--validate",
+            help="Check every report against the full report schema "
+            "(slower; --requeue-invalid always does).",
+        ),
+    ] = False,
+    output: FormatOption = OutputFormat.TABLE,
+    db: DbOption = None,
+    team: Annotated[
+        list[str] | None,
+        typer.Argument(
+            metavar="TEAM", help="Only these teams' standings and games.", show_default=False
+        ),
+    ] = None,
+) -> None:
+    """Print a tournament's standings, games and unfinished jobs (seed §15.3)."""
+    command = "print-results"
+    with _store(db, command) as store:
+        name = _tournament(store, tournament, command, db)
+        try:
+            results = tournament_results(
+                store, name, team or None, validate=validate, requeue_invalid=requeue_invalid
+            )
+        except ValueError as error:
+            _usage_error(command, str(error))
+    if output is OutputFormat.JSON:
+        _dump(results.to_dict())
+        return
+    for line in results_text(results, teams=teams, individual_games=individual_games):
+        typer.echo(line)
+
+
+def results_text(results: Results, *, teams: bool, individual_games: bool) -> list[str]:
+    """The table output: standings (unless only --individual-games), games
+    (with --individual-games), the state counts and the jobs not counted
+    (unless --teams)."""
+    lines: list[str] = []
+    for r in results.requeued:
+        verb = "requeued" if r.done else "could not requeue (no longer completed)"
+        lines.append(f"{verb} {r.job}: {r.reason}")
+    counted = sum(1 for g in results.games if g.counted)
+    heading = f"tournament {results.tournament}: {len(results.games)} jobs, {counted} counted"
+    if results.teams:
+        heading += f" (teams {', '.join(results.teams)})"
+    lines.append(heading)
+    if teams or not individual_games:
+        lines += ["", *fmt.standings_table(results.standings)]
+    if individual_games:
+        lines += ["", *fmt.games_table(results.games)]
+    if not teams:
+        lines += ["", *summary(results.counts, invalid=len(results.problems))]
+        not_counted = results.not_counted
+        if not_counted and not individual_games:
+            lines += ["", f"not counted: {len(not_counted)}", *fmt.not_counted_table(not_counted)]
+    return lines
+
+
+# ---- print-job-info ------------------------------------------------------------------
+def print_job_info(
+    name: Annotated[str, typer.Argument(metavar="NAME", help="Job name, e.g. T:000007:A-vs-B.")],
+    params: Annotated[
+        bool,
+        typer.Option("--params/--no-params", help="Print the rendered parameter document."),
+    ] = True,
+    output: FormatOption = OutputFormat.TABLE,
+    db: DbOption = None,
+) -> None:
+    """Print everything about one job: state, tries, failures, teams, parameters, report."""
+    command = "print-job-info"
+    with _store(db, command) as store:
+        job = store.get(name)
+        if job is None:
+            tournament = name.split(":", 1)[0]
+            hint = ""
+            if tournament in store.tournaments():
+                jobs = store.list_jobs(tournament)
+                hint = f"; {tournament} has {len(jobs)} jobs, e.g. {jobs[0].name}" if jobs else ""
+            _usage_error(command, f"no job named {name!r}{hint}")
+        report = store.report(name) if job.status is JobState.COMPLETED else None
+    problem = _report_problem(job, report)
+    if output is OutputFormat.JSON:
+        _dump({"job": job.to_doc(), "report": report, "report_problem": problem})
+        return
+    for line in job_info_text(job, report, problem, params=params):
+        typer.echo(line)
+
+
+def _report_problem(job: Job, report: dict[str, Any] | None) -> str | None:
+    if job.status is not JobState.COMPLETED:
+        return None
+    problem = result_problem(job, report)
+    if problem is None:
+        try:
+            validate_report(report)  # type: ignore[arg-type]  # checked not None above
+        except ValueError as error:
+            problem = str(error)
+    return problem
+
+
+def job_info_text(
+    job: Job, report: dict[str, Any] | None, problem: str | None, *, params: bool
+) -> list[str]:
+    rows: list[tuple[str, Any]] = [
+        ("job", job.name),
+        ("tournament", job.tournament),
+        ("iteration", job.iteration),
+        ("state", str(job.status)),
+        ("tries", f"{job.tries}/{job.max_tries}"),
+        ("seed", job.seed),
+        ("cyan", job.team_cyan),
+        ("magenta", job.team_magenta),
+        ("template", job.template),
+        ("created", fmt.timestamp(job.created_at)),
+        ("updated", fmt.timestamp(job.updated_at)),
+    ]
+    if job.status is JobState.RUNNING or job.claimed_by:
+        rows.append(("claimed by", job.claimed_by))
+    if job.lease_expires:
+        rows.append(("lease until", fmt.timestamp(job.lease_expires)))
+    lines = [f"{key}: {fmt.EMPTY if value in ('', None) else value}" for key, value in rows]
+    lines.append(f"failures: {len(job.failures)}")
+    for f in job.failures:
+        who = f" on {f.worker}" if f.worker else ""
+        lines.append(f"  try {f.attempt} at {fmt.timestamp(f.at)}{who}: {f.reason}")
+    lines.append("parameter vars:")
+    lines += [f"  {key}: {value}" for key, value in sorted(job.params.parameter_vars.items())]
+    lines.append(f"manifests: {len(job.params.template_parameters)}")
+    for t in job.params.template_parameters:
+        sufficient = ", ".join(t.sufficient_containers) or fmt.EMPTY
+        lines.append(f"  {t.template} (sufficient containers: {sufficient})")
+    if params:
+        lines.append(f"parameter document ({job.template}):")
+        lines += [f"  {line}" for line in job.params.parameter_doc_yaml.rstrip().splitlines()]
+    if job.status is JobState.COMPLETED:
+        lines.append("report:")
+        if problem is not None:
+            lines.append(f"  not counted: {problem}")
+        if report is not None and problem is None:
+            lines += [f"  {line}" for line in summary_lines(report)]
+    return lines
+
+
+# ---- cancel-jobs ---------------------------------------------------------------------
+def cancel_jobs(
+    names: Annotated[
+        list[str] | None,
+        typer.Argument(metavar="NAME", help="Jobs to cancel.", show_default=False),
+    ] = None,
+    tournament: Annotated[
+        str | None,
+        typer.Option(
+            "--tournament",
+            "-t",
+            help="Cancel every pending job of this tournament (with NAMEs: only those, "
+            "and they must belong to it).",
+            show_default=False,
+        ),
+    ] = None,
+    db: DbOption = None,
+) -> None:
+    """Cancel pending jobs; running, completed and failed jobs are left as they are."""
+    command = "cancel-jobs"
+    if not names and tournament is None:
+        _usage_error(command, "name the jobs to cancel, or a --tournament")
+    with _store(db, command) as store:
+        if tournament is not None:
+            tournament = _tournament(store, tournament, command, db)
+        if not names:
+            assert tournament is not None
+            before = store.counts(tournament)
+            cancelled = store.cancel(tournament=tournament)
+            typer.echo(f"cancelled {cancelled} pending job(s) of tournament {tournament}")
+            if before[JobState.RUNNING]:
+                typer.echo(
+                    f"{before[JobState.RUNNING]} running job(s) keep running "
+                    "(only pending jobs are cancelled)"
+                )
+            return
+        jobs = {name: store.get(name) for name in dict.fromkeys(names)}
+        unknown = [n for n, j in jobs.items() if j is None]
+        if unknown:
+            _usage_error(command, f"no such job(s): {', '.join(unknown)}; nothing cancelled")
+        if tournament is not None:
+            foreign = [n for n, j in jobs.items() if j is not None and j.tournament != tournament]
+            if foreign:
+                _usage_error(
+                    command,
+                    f"not in tournament {tournament}: {', '.join(foreign)}; nothing cancelled",
+                )
+        cancelled = store.cancel(names=list(jobs), tournament=tournament)
+        typer.echo(f"cancelled {cancelled} of {len(jobs)} job(s)")
+        for name, job in jobs.items():
+            if job is not None and job.status is not JobState.PENDING:
+                typer.echo(f"not pending, left as {job.status}: {name}")
+
+
+# ---- console scripts -----------------------------------------------------------------
+def _app(command: Callable[..., None], name: str) -> typer.Typer:
+    app = typer.Typer(name=name, add_completion=False, pretty_exceptions_enable=False)
+    app.command(name)(command)
+    return app
+
+
+print_results_app = _app(print_results, "print-results")
+print_job_info_app = _app(print_job_info, "print-job-info")
+cancel_jobs_app = _app(cancel_jobs, "cancel-jobs")
+
+
+def _run(app: typer.Typer, name: str) -> None:
+    logging.basicConfig(level=logging.WARNING, format=f"{name} %(levelname)s: %(message)s")
+    app(prog_name=name)
+
+
+def print_results_main() -> None:
+    """Console script `print-results`."""
+    _run(print_results_app, "print-results")
+
+
+def print_job_info_main() -> None:
+    """Console script `print-job-info`."""
+    _run(print_job_info_app, "print-job-info")
+
+
+def cancel_jobs_main() -> None:
+    """Console script `cancel-jobs`."""
+    _run(cancel_jobs_app, "cancel-jobs")
