@@ -7,7 +7,8 @@ Semantics (DESIGN "Job states", issue 4):
   after max_tries), then takes the first pending job (by name) that is not
   in its retry backoff, sets it running with a fresh claim token and a
   lease, and counts the try;
-- `heartbeat`, `complete` and `fail` act only for the current token;
+- `heartbeat`, `complete` and `fail` act only for the current token (a
+  token stays current after its lease ran out until a claim settles it);
 - a completed job has exactly one report.
 
 `open_store(url)` picks the implementation: `sqlite:///path` (or a plain
@@ -94,7 +95,10 @@ class JobStore(abc.ABC):
         self, name: str, token: str, report: dict[str, Any], now: float | None = None
     ) -> bool:
         """Mark completed and store the report; False (nothing stored) if the
-        token is no longer current."""
+        token is no longer current.
+
+        Idempotent for the token that completed the job: a repeat (say, after a
+        lost reply) returns True and keeps the report stored first."""
 
     @abc.abstractmethod
     def fail(self, name: str, token: str, reason: str, now: float | None = None) -> JobState | None:
@@ -104,23 +108,42 @@ class JobStore(abc.ABC):
     # ---- operator actions ----------------------------------------------------
     @abc.abstractmethod
     def cancel(self, names: Iterable[str] | None = None, tournament: str | None = None) -> int:
-        """Cancel pending jobs (by name, or all of a tournament); return how many."""
+        """Cancel pending jobs (by name, or all of a tournament); return how many.
+
+        Raises:
+            ValueError: neither names nor a tournament given (cancelling
+                everything is never the default).
+        """
 
     @abc.abstractmethod
     def update_params(self, name: str, params: JobParams) -> bool:
         """Replace the parameters of a pending job; False if it is not pending."""
 
     @abc.abstractmethod
-    def requeue(self, name: str, reason: str) -> bool:
+    def requeue(self, name: str, reason: str, now: float | None = None) -> bool:
         """Send a completed or failed job back to pending with fresh tries,
-        dropping its report (print-results --requeue-invalid)."""
+        dropping its report (print-results --requeue-invalid).
+
+        Earlier failures are kept and a note `Failure(attempt=0, reason=
+        "requeued: <reason>")` is appended (attempt 0: not a try); the retry
+        backoff is cleared. False if the job is not completed or failed."""
 
     def close(self) -> None:  # noqa: B027 - a no-op unless a store holds connections
         """Release connections."""
 
 
 class DuplicateJobError(Exception):
-    """A job name is taken already."""
+    """A job name is taken already; `names` lists the taken names."""
+
+    def __init__(self, message: str, names: Sequence[str] = ()) -> None:
+        super().__init__(message)
+        self.names = list(names)
+
+    @classmethod
+    def of(cls, names: Sequence[str]) -> DuplicateJobError:
+        """The error both stores raise for `names` (sorted by the caller)."""
+        shown = ", ".join(names[:5]) + (f" (and {len(names) - 5} more)" if len(names) > 5 else "")
+        return cls(f"job name(s) taken already, nothing was stored: {shown}", names)
 
 
 def open_store(url: str) -> JobStore:

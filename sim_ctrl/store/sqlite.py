@@ -1,0 +1,563 @@
+"""The SQLite job store: the embedded default, one file shared by many runners.
+
+`open_store` builds it for `sqlite:///abs/path`, `sqlite://rel/path` or a
+plain path (the CLI default is a file in the user's data directory,
+`sim_ctrl.config.default_db_url`). Several runner processes may open the same
+file: the database runs in WAL mode, every write is one `BEGIN IMMEDIATE`
+transaction (so writers queue on SQLite's lock, waiting up to
+`BUSY_TIMEOUT_SECONDS`), and a claim settles expired leases and takes one job
+inside a single transaction.
+
+Layout: `jobs` keeps the queue fields as columns (the claim query filters and
+sorts on them) and the rest of the job as a JSON `doc`; `reports` holds one
+game report per completed job, tagged with the claim token that completed it;
+`counters` holds the last job number reserved per tournament.
+
+The file must be on a local disk: WAL needs memory shared between the
+processes, which network filesystems do not give. One connection per store
+object, shared by threads behind a lock. sqlite3
+errors become `StoreError` (temporary) naming the file and what to check.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sqlite3
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sim_ctrl.errors import BadStoreUrlError, StoreError
+from sim_ctrl.jobs.model import Claim, Failure, Job, JobParams, JobState
+from sim_ctrl.store.base import DuplicateJobError, JobStore
+
+log = logging.getLogger(__name__)
+
+BUSY_TIMEOUT_SECONDS = 30.0
+"""Wall seconds a write waits for another process's transaction before it gives
+up with a StoreError. Claims and completions take milliseconds; 30 s covers a
+slow disk or a long tournament insert without hanging a runner forever."""
+
+SCHEMA_VERSION = 1
+"""`PRAGMA user_version` of the layout below; a newer file is refused."""
+
+_IN_CHUNK = 500
+"""Names per `IN (...)` list, well below SQLite's limit on bound variables."""
+
+_SCHEMA = (
+    """CREATE TABLE IF NOT EXISTS jobs (
+        name TEXT PRIMARY KEY,
+        tournament TEXT NOT NULL,
+        status TEXT NOT NULL,
+        seed INTEGER NOT NULL,
+        tries INTEGER NOT NULL,
+        max_tries INTEGER NOT NULL,
+        claim_token TEXT NOT NULL DEFAULT '',
+        claimed_by TEXT NOT NULL DEFAULT '',
+        lease_expires REAL,
+        last_failure_at REAL,
+        created_at REAL NOT NULL,
+        updated_at REAL NOT NULL,
+        failures TEXT NOT NULL DEFAULT '[]',
+        doc TEXT NOT NULL
+    )""",
+    "CREATE INDEX IF NOT EXISTS jobs_by_status ON jobs (status, name)",
+    "CREATE INDEX IF NOT EXISTS jobs_by_tournament ON jobs (tournament, status, name)",
+    "CREATE INDEX IF NOT EXISTS jobs_by_lease ON jobs (status, lease_expires)",
+    "CREATE INDEX IF NOT EXISTS jobs_by_failure ON jobs (status, last_failure_at)",
+    """CREATE TABLE IF NOT EXISTS reports (
+        name TEXT PRIMARY KEY,
+        tournament TEXT NOT NULL,
+        token TEXT NOT NULL,
+        stored_at REAL NOT NULL,
+        report TEXT NOT NULL
+    )""",
+    "CREATE INDEX IF NOT EXISTS reports_by_tournament ON reports (tournament)",
+    """CREATE TABLE IF NOT EXISTS counters (
+        tournament TEXT PRIMARY KEY,
+        last INTEGER NOT NULL
+    )""",
+)
+
+# Job fields kept as columns; the others go into the JSON `doc` column.
+_COLUMNS = (
+    "name",
+    "tournament",
+    "status",
+    "seed",
+    "tries",
+    "max_tries",
+    "claim_token",
+    "claimed_by",
+    "lease_expires",
+    "last_failure_at",
+    "created_at",
+    "updated_at",
+    "failures",
+)
+
+
+def _hint(error: sqlite3.Error) -> str:
+    """What to check for an sqlite3 error, in the user's terms."""
+    text = str(error).lower()
+    if "unable to open" in text or "readonly" in text or "read-only" in text:
+        return "is the folder writable?"
+    if "locked" in text or "busy" in text:
+        return (
+            f"another process held the store for more than {BUSY_TIMEOUT_SECONDS:g} s; "
+            "try again, or use MongoDB for many runners"
+        )
+    if "not a database" in text or "malformed" in text:
+        return "is this file a sim_ctrl SQLite store?"
+    if "disk" in text or "full" in text:
+        return "is the disk full?"
+    return "check the file and its folder"
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, separators=(",", ":"))
+
+
+class SqliteJobStore(JobStore):
+    """A `JobStore` in one SQLite file (or `:memory:`).
+
+    Args:
+        path: the database file; its folder and the file are created.
+
+    Raises:
+        StoreError: the folder or file cannot be created or opened.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self._memory = str(path) == ":memory:"
+        self.path: Path = Path(path) if self._memory else Path(path).expanduser()
+        self._lock = threading.RLock()
+        self._conn = self._open()
+
+    @classmethod
+    def from_url(cls, url: str) -> SqliteJobStore:
+        """`sqlite:///abs/path`, `sqlite://relative/path` or `sqlite://:memory:`.
+
+        Raises:
+            BadStoreUrlError: not of these forms.
+            StoreError: the file cannot be created or opened.
+        """
+        if not url.startswith("sqlite://") or not url[len("sqlite://") :]:
+            raise BadStoreUrlError(
+                f"bad SQLite store URL {url!r}: use sqlite:///absolute/path.sqlite "
+                "or sqlite://relative/path.sqlite"
+            )
+        return cls(url[len("sqlite://") :])
+
+    # ---- connection and transactions ----------------------------------------
+    def _error(self, what: str, error: sqlite3.Error) -> StoreError:
+        return StoreError(f"cannot {what} SQLite store {self.path}: {error} — {_hint(error)}")
+
+    def _open(self) -> sqlite3.Connection:
+        if not self._memory:
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as error:
+                raise StoreError(
+                    f"cannot create the folder of SQLite store {self.path}: "
+                    f"{error.strerror or error} — is {self.path.parent} a writable folder?"
+                ) from error
+        conn: sqlite3.Connection | None = None
+        try:
+            conn = sqlite3.connect(
+                str(self.path),
+                timeout=BUSY_TIMEOUT_SECONDS,
+                isolation_level=None,  # we issue BEGIN IMMEDIATE / COMMIT ourselves
+                check_same_thread=False,  # shared by threads behind self._lock
+            )
+            conn.row_factory = sqlite3.Row
+            conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_SECONDS * 1000)}")
+            if not self._memory:
+                conn.execute("PRAGMA journal_mode = WAL")
+                # WAL + NORMAL never corrupts the file; a power cut may lose the last
+                # commits, which the queue survives (a lost claim's game runs again).
+                conn.execute("PRAGMA synchronous = NORMAL")
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            if version > SCHEMA_VERSION:
+                conn.close()
+                raise StoreError(
+                    f"SQLite store {self.path} has layout {version}, this sim_ctrl "
+                    f"knows {SCHEMA_VERSION}: upgrade sim_ctrl"
+                )
+            if version < SCHEMA_VERSION:
+                conn.execute("BEGIN IMMEDIATE")
+                for statement in _SCHEMA:
+                    conn.execute(statement)
+                conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                conn.execute("COMMIT")
+        except sqlite3.Error as error:
+            if conn is not None:
+                conn.close()
+            raise self._error("open", error) from error
+        return conn
+
+    @contextmanager
+    def _write(self, what: str) -> Iterator[sqlite3.Connection]:
+        """One `BEGIN IMMEDIATE` … `COMMIT` transaction; rolled back on any error."""
+        with self._lock:
+            conn = self._conn
+            try:
+                conn.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as error:
+                raise self._error(what, error) from error
+            try:
+                yield conn
+                conn.execute("COMMIT")
+            except BaseException as error:
+                if conn.in_transaction:
+                    try:
+                        conn.execute("ROLLBACK")
+                    except sqlite3.Error:
+                        log.exception("rollback failed on %s", self.path)
+                if isinstance(error, sqlite3.Error):
+                    raise self._error(what, error) from error
+                raise
+
+    @contextmanager
+    def _read(self, what: str) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            try:
+                yield self._conn
+            except sqlite3.Error as error:
+                raise self._error(what, error) from error
+
+    def close(self) -> None:
+        with self._lock:
+            self._conn.close()
+
+    # ---- rows <-> jobs -------------------------------------------------------
+    @staticmethod
+    def _row(job: Job, now: float) -> tuple[Any, ...]:
+        doc = job.to_doc()
+        doc["created_at"] = job.created_at or now
+        doc["updated_at"] = job.updated_at or doc["created_at"]
+        doc["failures"] = _dumps(doc["failures"])
+        rest = {key: value for key, value in doc.items() if key not in _COLUMNS}
+        return (*(doc[column] for column in _COLUMNS), _dumps(rest))
+
+    @staticmethod
+    def _job(row: sqlite3.Row) -> Job:
+        doc: dict[str, Any] = json.loads(row["doc"])
+        for column in _COLUMNS:
+            doc[column] = row[column]
+        doc["failures"] = json.loads(row["failures"])
+        return Job.from_doc(doc)
+
+    # ---- writing jobs --------------------------------------------------------
+    def reserve_numbers(self, tournament: str, count: int) -> int:
+        if count < 1:
+            raise ValueError(f"reserve at least one number, not {count}")
+        with self._write("reserve job numbers in") as conn:
+            row = conn.execute(
+                "SELECT last FROM counters WHERE tournament = ?", (tournament,)
+            ).fetchone()
+            last = row["last"] if row else 0
+            conn.execute(
+                "INSERT INTO counters (tournament, last) VALUES (?, ?) "
+                "ON CONFLICT (tournament) DO UPDATE SET last = excluded.last",
+                (tournament, last + count),
+            )
+        return int(last) + 1
+
+    def add_jobs(self, jobs: Sequence[Job]) -> None:
+        if not jobs:
+            return
+        now = time.time()
+        rows = [self._row(job, now) for job in jobs]
+        names = [job.name for job in jobs]
+        twice = sorted(name for name, seen in Counter(names).items() if seen > 1)
+        if twice:
+            raise DuplicateJobError.of(twice)
+        placeholders = ", ".join("?" * (len(_COLUMNS) + 1))
+        with self._write("add jobs to") as conn:
+            taken: list[str] = []
+            for start in range(0, len(names), _IN_CHUNK):
+                chunk = names[start : start + _IN_CHUNK]
+                taken += [
+                    row["name"]
+                    for row in conn.execute(
+                        f"SELECT name FROM jobs WHERE name IN ({', '.join('?' * len(chunk))})",
+                        chunk,
+                    )
+                ]
+            if taken:
+                raise DuplicateJobError.of(sorted(taken))
+            conn.executemany(
+                f"INSERT INTO jobs ({', '.join(_COLUMNS)}, doc) VALUES ({placeholders})", rows
+            )
+        log.info("added %d job(s) to %s", len(rows), self.path)
+
+    def tournament_exists(self, tournament: str) -> bool:
+        with self._read("read") as conn:
+            row = conn.execute(
+                "SELECT 1 FROM jobs WHERE tournament = ? LIMIT 1", (tournament,)
+            ).fetchone()
+        return row is not None
+
+    def tournaments(self) -> list[str]:
+        with self._read("read") as conn:
+            rows = conn.execute("SELECT DISTINCT tournament FROM jobs ORDER BY tournament")
+            return [row["tournament"] for row in rows]
+
+    # ---- reading -------------------------------------------------------------
+    def get(self, name: str) -> Job | None:
+        with self._read("read") as conn:
+            row = conn.execute("SELECT * FROM jobs WHERE name = ?", (name,)).fetchone()
+        return None if row is None else self._job(row)
+
+    def list_jobs(
+        self, tournament: str | None = None, states: Iterable[JobState] | None = None
+    ) -> list[Job]:
+        where, args = ["1 = 1"], []
+        if tournament is not None:
+            where.append("tournament = ?")
+            args.append(tournament)
+        if states is not None:
+            wanted = [str(JobState(state)) for state in states]
+            if not wanted:
+                return []
+            where.append(f"status IN ({', '.join('?' * len(wanted))})")
+            args += wanted
+        with self._read("read") as conn:
+            rows = conn.execute(
+                f"SELECT * FROM jobs WHERE {' AND '.join(where)} ORDER BY name", args
+            ).fetchall()
+        return [self._job(row) for row in rows]
+
+    def counts(self, tournament: str | None = None) -> dict[JobState, int]:
+        sql = "SELECT status, COUNT(*) AS n FROM jobs"
+        args: tuple[str, ...] = ()
+        if tournament is not None:
+            sql += " WHERE tournament = ?"
+            args = (tournament,)
+        result = dict.fromkeys(JobState, 0)
+        with self._read("read") as conn:
+            for row in conn.execute(sql + " GROUP BY status", args):
+                result[JobState(row["status"])] = int(row["n"])
+        return result
+
+    # A report counts only while its job is completed by the token that stored it,
+    # so a report left over from before a requeue is never shown.
+    _REPORTS = (
+        "SELECT r.name, r.report FROM reports r JOIN jobs j ON j.name = r.name "
+        "AND j.claim_token = r.token AND j.status = 'completed'"
+    )
+
+    def report(self, name: str) -> dict[str, Any] | None:
+        with self._read("read") as conn:
+            row = conn.execute(self._REPORTS + " WHERE r.name = ?", (name,)).fetchone()
+        return None if row is None else dict(json.loads(row["report"]))
+
+    def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
+        with self._read("read") as conn:
+            rows = conn.execute(
+                self._REPORTS + " WHERE r.tournament = ? ORDER BY r.name", (tournament,)
+            ).fetchall()
+        return {row["name"]: json.loads(row["report"]) for row in rows}
+
+    # ---- the queue -----------------------------------------------------------
+    def _settle_expired(self, conn: sqlite3.Connection, now: float) -> None:
+        """Count every running job whose lease ran out as a failed try."""
+        rows = conn.execute(
+            "SELECT name, tries, max_tries, claimed_by, failures FROM jobs "
+            "WHERE status = 'running' AND lease_expires <= ?",
+            (now,),
+        ).fetchall()
+        for row in rows:
+            worker = row["claimed_by"]
+            failure = Failure(
+                attempt=row["tries"],
+                reason=f"lease expired (runner {worker or '?'} did not report back)",
+                at=now,
+                worker=worker,
+            )
+            failures = [*json.loads(row["failures"]), failure.to_doc()]
+            state = JobState.PENDING if row["tries"] < row["max_tries"] else JobState.FAILED
+            conn.execute(
+                "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
+                "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
+                (
+                    str(state),
+                    _dumps(failures),
+                    now,
+                    worker if state is JobState.FAILED else "",
+                    now,
+                    row["name"],
+                ),
+            )
+            log.warning("%s: %s; now %s", row["name"], failure.reason, state)
+
+    def claim(
+        self,
+        worker: str,
+        *,
+        tournament: str | None = None,
+        lease_seconds: float,
+        retry_backoff_seconds: float,
+        include_recently_failed: bool = False,
+        now: float | None = None,
+    ) -> Claim | None:
+        now = time.time() if now is None else now
+        sql = "SELECT name FROM jobs WHERE status = 'pending'"
+        args: list[Any] = []
+        if tournament is not None:
+            sql += " AND tournament = ?"
+            args.append(tournament)
+        if not include_recently_failed:
+            sql += " AND (last_failure_at IS NULL OR last_failure_at <= ?)"
+            args.append(now - retry_backoff_seconds)
+        token = uuid.uuid4().hex
+        with self._write("claim a job in") as conn:
+            self._settle_expired(conn, now)
+            row = conn.execute(sql + " ORDER BY name LIMIT 1", args).fetchone()
+            if row is None:
+                return None
+            conn.execute(
+                "UPDATE jobs SET status = 'running', tries = tries + 1, claim_token = ?, "
+                "claimed_by = ?, lease_expires = ?, updated_at = ? WHERE name = ?",
+                (token, worker, now + lease_seconds, now, row["name"]),
+            )
+            job = self._job(
+                conn.execute("SELECT * FROM jobs WHERE name = ?", (row["name"],)).fetchone()
+            )
+        return Claim(job=job, token=token, worker=worker)
+
+    def heartbeat(
+        self, name: str, token: str, lease_seconds: float, now: float | None = None
+    ) -> bool:
+        now = time.time() if now is None else now
+        with self._write("extend a lease in") as conn:
+            cursor = conn.execute(
+                "UPDATE jobs SET lease_expires = ?, updated_at = ? "
+                "WHERE name = ? AND claim_token = ? AND status = 'running'",
+                (now + lease_seconds, now, name, token),
+            )
+            return cursor.rowcount == 1
+
+    def complete(
+        self, name: str, token: str, report: dict[str, Any], now: float | None = None
+    ) -> bool:
+        now = time.time() if now is None else now
+        text = _dumps(report)
+        if not token:
+            return False
+        with self._write("complete a job in") as conn:
+            cursor = conn.execute(
+                "UPDATE jobs SET status = 'completed', lease_expires = NULL, updated_at = ? "
+                "WHERE name = ? AND claim_token = ? AND status = 'running'",
+                (now, name, token),
+            )
+            if cursor.rowcount == 0:
+                # A repeat by the runner that completed it is fine; its report stays.
+                row = conn.execute(
+                    "SELECT status FROM jobs WHERE name = ? AND claim_token = ?", (name, token)
+                ).fetchone()
+                return row is not None and row["status"] == JobState.COMPLETED
+            tournament = conn.execute(
+                "SELECT tournament FROM jobs WHERE name = ?", (name,)
+            ).fetchone()["tournament"]
+            conn.execute(
+                "INSERT OR REPLACE INTO reports (name, tournament, token, stored_at, report) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (name, tournament, token, now, text),
+            )
+        return True
+
+    def fail(self, name: str, token: str, reason: str, now: float | None = None) -> JobState | None:
+        now = time.time() if now is None else now
+        if not token:
+            return None
+        with self._write("record a failure in") as conn:
+            row = conn.execute(
+                "SELECT tries, max_tries, claimed_by, failures FROM jobs "
+                "WHERE name = ? AND claim_token = ? AND status = 'running'",
+                (name, token),
+            ).fetchone()
+            if row is None:
+                return None
+            failure = Failure(row["tries"], reason, now, row["claimed_by"])
+            state = JobState.PENDING if row["tries"] < row["max_tries"] else JobState.FAILED
+            conn.execute(
+                "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
+                "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
+                (
+                    str(state),
+                    _dumps([*json.loads(row["failures"]), failure.to_doc()]),
+                    now,
+                    row["claimed_by"] if state is JobState.FAILED else "",
+                    now,
+                    name,
+                ),
+            )
+        log.info("%s: try %d failed (%s); now %s", name, failure.attempt, reason, state)
+        return state
+
+    # ---- operator actions ----------------------------------------------------
+    def cancel(self, names: Iterable[str] | None = None, tournament: str | None = None) -> int:
+        if names is None and tournament is None:
+            raise ValueError("name the jobs or the tournament to cancel")
+        now = time.time()
+        sql = "UPDATE jobs SET status = 'cancelled', updated_at = ? WHERE status = 'pending'"
+        extra: list[Any] = []
+        if tournament is not None:
+            sql += " AND tournament = ?"
+            extra.append(tournament)
+        cancelled = 0
+        with self._write("cancel jobs in") as conn:
+            if names is None:
+                cancelled = conn.execute(sql, [now, *extra]).rowcount
+            else:
+                wanted = list(names)
+                for start in range(0, len(wanted), _IN_CHUNK):
+                    chunk = wanted[start : start + _IN_CHUNK]
+                    cancelled += conn.execute(
+                        f"{sql} AND name IN ({', '.join('?' * len(chunk))})",
+                        [now, *extra, *chunk],
+                    ).rowcount
+        return cancelled
+
+    def update_params(self, name: str, params: JobParams) -> bool:
+        now = time.time()
+        with self._write("update a job in") as conn:
+            row = conn.execute(
+                "SELECT doc FROM jobs WHERE name = ? AND status = 'pending'", (name,)
+            ).fetchone()
+            if row is None:
+                return False
+            doc = json.loads(row["doc"])
+            doc["params"] = params.to_doc()
+            conn.execute(
+                "UPDATE jobs SET doc = ?, updated_at = ? WHERE name = ?", (_dumps(doc), now, name)
+            )
+        return True
+
+    def requeue(self, name: str, reason: str, now: float | None = None) -> bool:
+        now = time.time() if now is None else now
+        with self._write("requeue a job in") as conn:
+            row = conn.execute(
+                "SELECT failures FROM jobs WHERE name = ? AND status IN ('completed', 'failed')",
+                (name,),
+            ).fetchone()
+            if row is None:
+                return False
+            note = Failure(attempt=0, reason=f"requeued: {reason}", at=now)
+            conn.execute(
+                "UPDATE jobs SET status = 'pending', tries = 0, failures = ?, claim_token = '', "
+                "claimed_by = '', lease_expires = NULL, last_failure_at = NULL, updated_at = ? "
+                "WHERE name = ?",
+                (_dumps([*json.loads(row["failures"]), note.to_doc()]), now, name),
+            )
+            conn.execute("DELETE FROM reports WHERE name = ?", (name,))
+        log.info("%s: requeued (%s)", name, reason)
+        return True
