@@ -10,6 +10,7 @@ calls an agent's `step`) and on the wire (one JSON object per line).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 PROTOCOL_VERSION = "1.0"
@@ -81,3 +82,8 @@ class RequestError(Exception):
         super().__init__(message)
         self.code = code
         self.message = message
+
+
+def is_number(value: Any) -> bool:
+    """A finite JSON number (not a bool, NaN or infinity)."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)

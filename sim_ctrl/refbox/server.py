@@ -25,6 +25,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.messages import is_number
 from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
 from sim_ctrl.protocol.wire import LineBuffer, WireError, decode, encode
 from sim_ctrl.refbox.settings import RefboxSettings
@@ -454,6 +455,16 @@ class RefboxServer:
             step_timeout=self.settings.step_timeout,
         )
         client.send(msg.result(request_id, hello))
+        if self.game.phase is GamePhase.PRODUCTION:
+            # Joining mid-game (a reconnect): everything the team knows, at once.
+            for method in (
+                msg.GAME_STATE,
+                msg.MACHINE_INFO,
+                msg.ORDER_INFO,
+                msg.RING_INFO,
+                msg.ROBOT_INFO,
+            ):
+                client.send(msg.notification(method, self.game.referee.info(team, method)))
         record = self.game.agents.get(team)
         if record is not None and record.status in (AgentStatus.MISSING, AgentStatus.DISCONNECTED):
             record.status, record.message = AgentStatus.OK, ""
@@ -520,7 +531,7 @@ class RefboxServer:
 
     def _sync(self, client: Client, request_id: Any, params: Any) -> None:
         until = params.get("until") if isinstance(params, dict) else None
-        if until is not None and not isinstance(until, int | float):
+        if until is not None and not is_number(until):
             client.send(msg.error(request_id, msg.INVALID_PARAMS, "until must be a game time"))
             return
         client.sync_until = float(until) if until is not None else -1.0

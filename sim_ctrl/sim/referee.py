@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from sim_ctrl.protocol import messages as msg
-from sim_ctrl.protocol.messages import RequestError
+from sim_ctrl.protocol.messages import RequestError, is_number
 from sim_ctrl.protocol.vocabulary import (
     BaseColor,
     CsOperation,
@@ -192,7 +192,7 @@ class Referee:
         robot = self._own_robot(team, params)
         pose = params.get("pose")
         if pose is not None and not (
-            isinstance(pose, dict) and all(isinstance(pose.get(k), int | float) for k in ("x", "y"))
+            isinstance(pose, dict) and all(is_number(pose.get(k)) for k in ("x", "y"))
         ):
             raise RequestError(msg.INVALID_PARAMS, "pose must be an object with numbers x and y")
         beacon = {
@@ -208,7 +208,7 @@ class Referee:
     def _node_or_pose(self, value: Any, key: str) -> str | tuple[float, float]:
         if isinstance(value, str):
             return value
-        if isinstance(value, dict) and all(isinstance(value.get(k), int | float) for k in "xy"):
+        if isinstance(value, dict) and all(is_number(value.get(k)) for k in "xy"):
             return (float(value["x"]), float(value["y"]))
         raise RequestError(msg.INVALID_PARAMS, f"{key} must be a node name or an object {{x, y}}")
 

@@ -1,0 +1,298 @@
+"""`create-sim-job`, `create-tournament` and `update-jobs` (seed §15.1):
+put games into the work queue, and re-render pending ones after a template
+change.
+
+Thin commands (STYLE rule 7): parse, build the store and the renderer, call
+one function of `sim_ctrl.jobs.tournament`, print. Each command is its own
+console script (`create_sim_job_main`, ...) and the functions
+`create_sim_job`, `create_tournament`, `update_jobs` can be registered on
+the `sim-ctrl` app too. Exit codes: 0 done; 2 bad input (unknown team,
+template error, duplicate tournament, bad store URL: nothing was stored);
+1 the store failed.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from sim_ctrl.cli.options import DbOption, TemplatesOption, resolve_db, resolve_templates
+from sim_ctrl.errors import PermanentError, SimCtrlError
+from sim_ctrl.jobs import tournament as jobs
+from sim_ctrl.jobs.model import Job
+from sim_ctrl.jobs.render import NO_TEAM, PARAMETER_TEMPLATE, TemplateRenderer
+from sim_ctrl.store.base import JobStore, open_store
+
+log = logging.getLogger(__name__)
+
+EXIT_BAD_INPUT = 2
+EXIT_STORE = 1
+
+TemplateFileOption = Annotated[
+    str,
+    typer.Option(
+        "--template",
+        help=(
+            "Parameter template: a file name in the templates folder, or a path "
+            "(its folder is then the templates folder)."
+        ),
+    ),
+]
+SeedOption = Annotated[int | None, typer.Option("--seed", help="Seed (default: random).")]
+DebugOption = Annotated[
+    bool, typer.Option("--debug", help="Print the rendered parameter document(s).")
+]
+DryRunOption = Annotated[
+    bool, typer.Option("--dry-run", help="Render and check everything, store nothing.")
+]
+
+
+# ---- the commands ------------------------------------------------------------------
+def create_sim_job(
+    tournament: Annotated[
+        str,
+        typer.Argument(
+            metavar="TOURNAMENT",
+            help="Tournament the game belongs to (keep test games apart from real "
+            "tournaments); an existing one gets one more game.",
+            show_default=False,
+        ),
+    ],
+    team_cyan: Annotated[
+        str, typer.Option("--team-cyan", help="Cyan team (a team-<NAME>.j2 fragment).")
+    ],
+    team_magenta: Annotated[
+        str,
+        typer.Option("--team-magenta", help="Magenta team; 'none' for a single-team game."),
+    ] = NO_TEAM,
+    template: TemplateFileOption = PARAMETER_TEMPLATE,
+    seed: Annotated[
+        int | None,
+        typer.Option("--seed", help="Game seed: field, orders and every chance (default: random)."),
+    ] = None,
+    debug: DebugOption = False,
+    dry_run: DryRunOption = False,
+    db: DbOption = None,
+    templates: TemplatesOption = None,
+) -> None:
+    """Create one game job and print its name (T:000001:A-vs-B)."""
+    with _errors("create-sim-job"), _store(db) as store:
+        renderer, name = _renderer(template, templates)
+        job = jobs.create_sim_job(
+            store,
+            renderer,
+            tournament,
+            team_cyan,
+            team_magenta,
+            seed=seed,
+            dry_run=dry_run,
+            template=name,
+        )
+        if debug:
+            _print_parameters([job])
+        typer.echo(job.name)
+        if dry_run:
+            typer.echo("dry run: nothing stored", err=True)
+
+
+def create_tournament(
+    teams: Annotated[
+        list[str],
+        typer.Argument(
+            metavar="TEAM...",
+            help="The teams (two or more team-<NAME>.j2 fragments).",
+            show_default=False,
+        ),
+    ],
+    name: Annotated[str, typer.Option("--name", help="Tournament name (must be new).")],
+    iterations: Annotated[
+        int, typer.Option("--iterations", min=1, help="Rounds: each pairing plays twice a round.")
+    ] = 1,
+    shuffle: Annotated[
+        bool, typer.Option("--shuffle", help="Random order of the games within each round.")
+    ] = False,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed", help="Seed of the schedule: game seeds and order (default: random)."
+        ),
+    ] = None,
+    time_per_game: Annotated[
+        float | None,
+        typer.Option(
+            "--time-per-game", min=0.001, help="Minutes per game: print an estimated duration."
+        ),
+    ] = None,
+    num_concurrent_games: Annotated[
+        int,
+        typer.Option("--num-concurrent-games", min=1, help="Games at a time, for the estimate."),
+    ] = 1,
+    template: TemplateFileOption = PARAMETER_TEMPLATE,
+    debug: DebugOption = False,
+    dry_run: DryRunOption = False,
+    db: DbOption = None,
+    templates: TemplatesOption = None,
+) -> None:
+    """Create a tournament: every pairing of the teams with both colours, N rounds.
+
+    The two colour orders of a pairing in one round share a game seed, so both
+    teams face the same field and orders. Nothing is stored unless every game
+    renders and validates.
+    """
+    with _errors("create-tournament"), _store(db) as store:
+        renderer, template_name = _renderer(template, templates)
+        created = jobs.create_tournament(
+            store,
+            renderer,
+            name,
+            teams,
+            iterations,
+            shuffle=shuffle,
+            seed=seed,
+            dry_run=dry_run,
+            template=template_name,
+        )
+        if debug:
+            _print_parameters(created)
+        verb = "would create" if dry_run else "created"
+        typer.echo(
+            f"{verb} {len(created)} jobs in tournament {name}: "
+            f"{created[0].name} … {created[-1].name}"
+        )
+        if time_per_game is not None:
+            minutes = jobs.estimate_duration(len(created), time_per_game, num_concurrent_games)
+            typer.echo(
+                f"estimated duration: {_duration(minutes)} ({len(created)} games of "
+                f"{time_per_game:g} min, {num_concurrent_games} at a time)"
+            )
+        if dry_run:
+            typer.echo("dry run: nothing stored", err=True)
+
+
+def update_jobs(
+    tournament_arg: Annotated[
+        str | None,
+        typer.Argument(
+            metavar="[TOURNAMENT]", help="Tournament (or --tournament).", show_default=False
+        ),
+    ] = None,
+    tournament: Annotated[
+        str | None, typer.Option("--tournament", help="Tournament whose pending jobs to update.")
+    ] = None,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="Show the differences, store nothing.")
+    ] = False,
+    db: DbOption = None,
+    templates: TemplatesOption = None,
+) -> None:
+    """Re-render the pending jobs of a tournament after a change to game.yaml.j2
+    or a team fragment, show the differences and store them.
+
+    Manifest templates (*.yaml.j2) need no update: they are rendered when a job runs.
+    """
+    chosen = tournament or tournament_arg
+    if not chosen or (tournament and tournament_arg and tournament != tournament_arg):
+        raise typer.BadParameter("name one tournament", param_hint="TOURNAMENT / --tournament")
+    with _errors("update-jobs"), _store(db) as store:
+        renderer = TemplateRenderer(resolve_templates(templates))
+        changes = jobs.update_jobs(store, renderer, chosen, dry_run=dry_run)
+        for _, diff in changes:
+            typer.echo(diff, nl=False)
+        if not changes:
+            typer.echo(f"no pending job of {chosen} changed")
+        else:
+            verb = "would update" if dry_run else "updated"
+            typer.echo(f"{verb} {len(changes)} pending job(s) of {chosen}")
+
+
+# ---- console scripts -------------------------------------------------------------------
+def _app(command: Callable[..., None]) -> typer.Typer:
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+    app.command()(command)
+    return app
+
+
+create_sim_job_app = _app(create_sim_job)
+create_tournament_app = _app(create_tournament)
+update_jobs_app = _app(update_jobs)
+
+
+def _main(app: typer.Typer) -> None:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    app()
+
+
+def create_sim_job_main() -> None:
+    """Console script `create-sim-job`."""
+    _main(create_sim_job_app)
+
+
+def create_tournament_main() -> None:
+    """Console script `create-tournament`."""
+    _main(create_tournament_app)
+
+
+def update_jobs_main() -> None:
+    """Console script `update-jobs`."""
+    _main(update_jobs_app)
+
+
+# ---- helpers -----------------------------------------------------------------------------
+@contextmanager
+def _errors(command: str) -> Iterator[None]:
+    """Our errors as one line on stderr and an exit code (2 bad input, 1 store)."""
+    try:
+        yield
+    except PermanentError as error:
+        typer.echo(f"{command}: {error}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from error
+    except SimCtrlError as error:
+        typer.echo(f"{command}: {error}", err=True)
+        raise typer.Exit(EXIT_STORE) from error
+
+
+@contextmanager
+def _store(db: str | None) -> Iterator[JobStore]:
+    store = open_store(resolve_db(db))
+    try:
+        yield store
+    finally:
+        store.close()
+
+
+def _renderer(template: str, templates: Path | None) -> tuple[TemplateRenderer, str]:
+    """The renderer and the parameter template's name in its folder.
+
+    A plain name is looked up in --templates (or the shipped folder); a path
+    names the folder itself, which must then agree with --templates.
+    """
+    path = Path(template)
+    if path.parent == Path("."):
+        return TemplateRenderer(resolve_templates(templates)), path.name
+    folder = path.parent.resolve()
+    if templates is not None and templates.resolve() != folder:
+        raise typer.BadParameter(
+            f"{template} is not in the templates folder {templates}", param_hint="--template"
+        )
+    if not path.is_file():
+        raise typer.BadParameter(f"no such file: {template}", param_hint="--template")
+    return TemplateRenderer(folder), path.name
+
+
+def _print_parameters(created: list[Job]) -> None:
+    for job in created:
+        round_note = f"iteration {job.iteration}, " if job.iteration else ""
+        typer.echo(f"# {job.name} ({round_note}seed {job.seed})")
+        typer.echo(job.params.parameter_doc_yaml, nl=False)
+        if not job.params.parameter_doc_yaml.endswith("\n"):
+            typer.echo("")
+
+
+def _duration(minutes: float) -> str:
+    hours, rest = divmod(round(minutes), 60)
+    return f"{hours} h {rest} min" if hours else f"{minutes:g} min"

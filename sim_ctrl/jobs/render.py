@@ -1,0 +1,520 @@
+"""Rendering the templates: game.yaml.j2 into job parameters, and each
+`<template>.yaml.j2` into Kubernetes objects (DESIGN "Contracts → Templates").
+
+`TemplateRenderer.render_parameters` is what create-sim-job, create-tournament
+and update-jobs call (through `sim_ctrl.jobs.tournament`);
+`TemplateRenderer.render_game` is what the run-sim-jobs controller calls to
+turn a job's parameters into the objects a backend launches. Rendering uses
+Jinja2 with StrictUndefined (a missing variable is an error naming the
+template and line, never an empty string); the output is parsed with
+`yaml.safe_load_all` and from then on treated as data (STYLE rule 9).
+Every failure is a `TemplateError` (or `UnknownTeamError`) saying what to fix.
+
+Besides the Jinja2 built-ins, templates get:
+- the filter `label_value`: a string made safe as a Kubernetes label value
+  (job names contain ':', which label values may not): `T:000001:A-vs-B`
+  becomes `T.000001.A-vs-B`; see `label_value`;
+- the global `fail(message)`: stop rendering with a TemplateError (a
+  fragment that sets no num_robots, say).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import logging
+import re
+import traceback
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any, NoReturn
+
+import jinja2
+import jsonschema
+import kubernetes_validate
+import kubernetes_validate.utils
+import yaml
+from referencing import Registry, Resource
+
+from sim_ctrl.config import KUBERNETES_VERSION
+from sim_ctrl.errors import TemplateError, UnknownTeamError
+from sim_ctrl.jobs.model import JobParams, TemplateParameter
+
+log = logging.getLogger(__name__)
+
+PARAMETER_TEMPLATE = "game.yaml.j2"
+"""The parameter template create-sim-job renders unless told otherwise (seed §13.3)."""
+TEAM_PREFIX = "team-"
+TEAM_SUFFIX = ".j2"
+MANIFEST_SUFFIX = ".yaml.j2"
+"""A parameter entry's `template: robot-pod` is the file robot-pod.yaml.j2."""
+NO_TEAM = "none"
+"""team-none.j2: the magenta side of a single-team game; never a cyan team."""
+TEAM_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+"""Team names are file names and parts of job names: no ':' or '/', no spaces."""
+
+_LABEL_MAX = 63
+_LABEL_VALUE = re.compile(r"(([A-Za-z0-9][-A-Za-z0-9_.]*)?[A-Za-z0-9])?")
+_LABEL_NAME = re.compile(r"([A-Za-z0-9][-A-Za-z0-9_.]*)?[A-Za-z0-9]")
+_DNS_LABEL = re.compile(r"[a-z0-9]([-a-z0-9]*[a-z0-9])?")
+_DNS_1035_LABEL = re.compile(r"[a-z]([-a-z0-9]*[a-z0-9])?")
+_DNS_SUBDOMAIN = re.compile(r"[a-z0-9]([-a-z0-9]*[a-z0-9])?(\.[a-z0-9]([-a-z0-9]*[a-z0-9])?)*")
+_PARAMETER_KEYS = {"template", "vars", "sufficient_containers"}
+_RUN_TIME_VARS = ("namespace", "job_name", "game_seed")
+_SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""yaml.safe_load's loader, in C when PyYAML has libyaml (ten times faster:
+a tournament parses thousands of documents)."""
+
+
+def label_value(text: Any) -> str:
+    """`text` as a valid Kubernetes label value (at most 63 characters of
+    `[A-Za-z0-9._-]`, alphanumeric at both ends).
+
+    ':' becomes '.', any other character that is not allowed becomes '_';
+    a value longer than 63 characters keeps its first 54 and gets '-' and 8
+    hex digits of its SHA-1, so distinct long job names stay distinct.
+    The Jinja filter `label_value` is this function.
+    """
+    raw = str(text)
+    value = re.sub(r"[^A-Za-z0-9._-]", "_", raw.replace(":", "."))
+    value = value.strip("._-")
+    if len(value) > _LABEL_MAX:
+        digest = hashlib.sha1(raw.encode("utf-8")).hexdigest()[:8]
+        value = value[:54].rstrip("._-") + "-" + digest
+    return value
+
+
+class _TemplateFail(Exception):
+    """Raised by the templates' `fail()`; becomes a TemplateError with the location."""
+
+
+def _fail(message: str) -> NoReturn:
+    raise _TemplateFail(str(message))
+
+
+class TemplateRenderer:
+    """Renders the templates of one folder (game.yaml.j2, team-*.j2, *.yaml.j2).
+
+    Args:
+        templates_dir: the folder; the shipped one is `config.default_templates_dir()`.
+        kubernetes_version: what `validate` checks objects against.
+
+    Raises:
+        TemplateError: the folder does not exist.
+    """
+
+    def __init__(self, templates_dir: Path, *, kubernetes_version: str = KUBERNETES_VERSION):
+        self.templates_dir = Path(templates_dir).resolve()
+        if not self.templates_dir.is_dir():
+            raise TemplateError(f"no templates folder {self.templates_dir}")
+        self.kubernetes_version = kubernetes_version
+        # Jinja's default syntax settings (no trim_blocks), as the seed's
+        # templates expect (seed §13.3: Jinja "in the default configuration").
+        self.env = jinja2.Environment(
+            loader=jinja2.FileSystemLoader(str(self.templates_dir)),
+            undefined=jinja2.StrictUndefined,
+            extensions=["jinja2.ext.do"],
+            keep_trailing_newline=True,
+            autoescape=False,
+        )
+        self.env.filters["label_value"] = label_value
+        self.env.globals["fail"] = _fail
+
+    # ---- teams ---------------------------------------------------------------
+    def known_teams(self) -> list[str]:
+        """Team names with a fragment `team-<NAME>.j2`, sorted, without "none"."""
+        teams = []
+        for path in self.templates_dir.glob(f"{TEAM_PREFIX}*{TEAM_SUFFIX}"):
+            name = path.name[len(TEAM_PREFIX) : -len(TEAM_SUFFIX)]
+            if name == NO_TEAM:
+                continue
+            if not TEAM_NAME.fullmatch(name):
+                log.warning("ignoring %s: a team name is letters, digits, '_', '.', '+', '-'", path)
+                continue
+            teams.append(name)
+        return sorted(teams)
+
+    def check_team(self, name: str, color: str, *, allow_none: bool = False) -> None:
+        """Raise UnknownTeamError unless `name` has a fragment ("none" only if
+        `allow_none`: the magenta side of a single-team game)."""
+        if name == NO_TEAM:
+            if (
+                allow_none
+                and (self.templates_dir / f"{TEAM_PREFIX}{NO_TEAM}{TEAM_SUFFIX}").is_file()
+            ):
+                return
+            raise UnknownTeamError(
+                f'"{NO_TEAM}" cannot play {color}: it stands for no team on the magenta side '
+                f"of a single-team game; known teams: {self._known_list()}"
+            )
+        if name not in self.known_teams():
+            raise UnknownTeamError(
+                f"unknown team {name!r} ({color}): there is no {TEAM_PREFIX}{name}{TEAM_SUFFIX} "
+                f"in {self.templates_dir}; known teams: {self._known_list()}"
+            )
+
+    def _known_list(self) -> str:
+        return ", ".join(self.known_teams()) or "(none: add team-<NAME>.j2 files)"
+
+    # ---- the parameter template ------------------------------------------------
+    def render_parameters(
+        self,
+        tournament_name: str,
+        team_cyan: str,
+        team_magenta: str = NO_TEAM,
+        *,
+        template: str = PARAMETER_TEMPLATE,
+    ) -> JobParams:
+        """Render the parameter template for one pairing (seed §15.1).
+
+        Args:
+            tournament_name, team_cyan, team_magenta: the only three variables
+                the template gets; team_magenta "none" (or "") is a single-team game.
+            template: the parameter template's file name in the folder.
+
+        Returns:
+            The input vars, the rendered document and its parameter entries.
+
+        Raises:
+            UnknownTeamError: a team has no fragment, or cyan is "none".
+            TemplateError: the template is missing, broken, uses an undefined
+                variable, renders invalid YAML or the wrong structure.
+        """
+        team_magenta = team_magenta or NO_TEAM
+        self.check_team(team_cyan, "CYAN")
+        self.check_team(team_magenta, "MAGENTA", allow_none=True)
+        parameter_vars = {
+            "tournament_name": tournament_name,
+            "team_name_cyan": team_cyan,
+            "team_name_magenta": team_magenta,
+        }
+        text = self._render(template, parameter_vars)
+        docs = [doc for doc in self._load_yaml(template, text) if doc is not None]
+        return JobParams(
+            parameter_vars=parameter_vars,
+            parameter_doc_yaml=text,
+            template_parameters=_parameters_from_docs(template, docs),
+        )
+
+    # ---- manifest templates ----------------------------------------------------
+    def render_manifests(
+        self, param: TemplateParameter, *, namespace: str, job_name: str, game_seed: int
+    ) -> list[dict[str, Any]]:
+        """Render `<param.template>.yaml.j2` with its vars plus namespace,
+        job_name and game_seed (those three win over vars of the same name).
+
+        Returns:
+            The objects, one per non-empty YAML document.
+
+        Raises:
+            TemplateError: a missing or broken template, an undefined variable,
+                invalid YAML, or a document that is not a mapping.
+        """
+        filename = param.template + MANIFEST_SUFFIX
+        context = {
+            **param.vars,
+            "namespace": namespace,
+            "job_name": job_name,
+            "game_seed": game_seed,
+        }
+        text = self._render(filename, context)
+        objects = []
+        for index, doc in enumerate(self._load_yaml(filename, text)):
+            if not doc:
+                continue
+            if not isinstance(doc, dict):
+                raise TemplateError(
+                    f"{filename}: document {index + 1} is a {type(doc).__name__}, "
+                    "not a Kubernetes object (a mapping)"
+                )
+            objects.append(doc)
+        return objects
+
+    def validate(self, objects: Iterable[Mapping[str, Any]], *, source: str = "") -> None:
+        """Check objects against the Kubernetes schemas (kubernetes-validate,
+        strict: no unknown fields) of the pinned version, and the name rules
+        the schemas leave out (object names, label values).
+
+        Raises:
+            TemplateError: naming the object (kind/name), the field and the problem.
+        """
+        where = f"{source}: " if source else ""
+        for obj in objects:
+            kind = obj.get("kind", "?")
+            name = (obj.get("metadata") or {}).get("name", "?")
+            what = f"{where}{kind}/{name}"
+            if not isinstance(obj.get("apiVersion"), str) or not isinstance(kind, str):
+                raise TemplateError(f"{what}: every object needs apiVersion and kind")
+            validator, version = _validator(self.kubernetes_version, kind, obj["apiVersion"], what)
+            error = jsonschema.exceptions.best_match(validator.iter_errors(dict(obj)))
+            if error is not None:
+                path = ".".join(str(part) for part in error.path) or "(top level)"
+                raise TemplateError(
+                    f"{what} is not a valid Kubernetes {version} object: {path}: {error.message}"
+                )
+            problem = _name_problem(obj)
+            if problem:
+                raise TemplateError(f"{what}: {problem}")
+
+    def render_game(
+        self,
+        params: JobParams,
+        *,
+        namespace: str,
+        job_name: str,
+        game_seed: int,
+        validate: bool = True,
+    ) -> list[dict[str, Any]]:
+        """All objects of one game: every parameter entry rendered, validated,
+        and checked together (unique kind/name, the namespace given, the
+        sufficient containers present in the entry's pods).
+
+        Raises:
+            TemplateError: as for `render_manifests` and `validate`, or when
+                the objects do not fit together.
+        """
+        objects: list[dict[str, Any]] = []
+        seen: dict[tuple[str, str], str] = {}
+        for param in params.template_parameters:
+            source = param.template + MANIFEST_SUFFIX
+            rendered = self.render_manifests(
+                param, namespace=namespace, job_name=job_name, game_seed=game_seed
+            )
+            if validate:
+                self.validate(rendered, source=source)
+            for obj in rendered:
+                meta = obj.get("metadata") or {}
+                key = (str(obj.get("kind")), str(meta.get("name")))
+                if key in seen:
+                    raise TemplateError(
+                        f"{source}: {key[0]}/{key[1]} exists already (from {seen[key]}); "
+                        "object names must be unique in a game"
+                    )
+                seen[key] = source
+                if meta.get("namespace") != namespace:
+                    raise TemplateError(
+                        f"{source}: {key[0]}/{key[1]} must have metadata.namespace "
+                        f"{{{{ namespace }}}} ({namespace!r}), not {meta.get('namespace')!r}"
+                    )
+            containers = _pod_containers(rendered)
+            for wanted in param.sufficient_containers:
+                if wanted not in containers:
+                    raise TemplateError(
+                        f"{source}: sufficient container {wanted!r} is not a container of "
+                        f"its pods ({', '.join(sorted(containers)) or 'none'})"
+                    )
+            objects += rendered
+        return objects
+
+    # ---- Jinja and YAML, with errors that say where ------------------------------
+    def _render(self, name: str, context: Mapping[str, Any]) -> str:
+        try:
+            return self.env.get_template(name).render(dict(context))
+        except jinja2.TemplateSyntaxError as error:
+            where = f"{error.filename or error.name or name}:{error.lineno}"
+            raise TemplateError(f"{where}: template syntax error: {error.message}") from error
+        except jinja2.TemplateNotFound as error:
+            if error.name == name:
+                raise TemplateError(f"no template {name} in {self.templates_dir}") from error
+            raise TemplateError(
+                f"{self._where(error, name)}: template {error.name} not found in "
+                f"{self.templates_dir}"
+            ) from error
+        except jinja2.UndefinedError as error:
+            raise TemplateError(
+                f"{self._where(error, name)}: undefined variable: {error.message}"
+            ) from error
+        except _TemplateFail as error:
+            raise TemplateError(f"{self._where(error, name)}: {error}") from error
+        except Exception as error:  # template code can raise anything (a bad filter argument)
+            raise TemplateError(
+                f"{self._where(error, name)}: {type(error).__name__}: {error}"
+            ) from error
+
+    def _where(self, error: BaseException, name: str) -> str:
+        """'file:line' of the innermost template frame, with the frames that led there."""
+        frames = []
+        for frame in traceback.extract_tb(error.__traceback__):
+            try:
+                inside = Path(frame.filename).resolve().is_relative_to(self.templates_dir)
+            except (OSError, ValueError):
+                inside = False
+            if inside and frame.filename.endswith(".j2"):
+                frames.append(f"{frame.filename}:{frame.lineno}")
+        if not frames:
+            return str(self.templates_dir / name)
+        deduped = [f for i, f in enumerate(frames) if i == 0 or f != frames[i - 1]]
+        innermost = deduped[-1]
+        if len(deduped) > 1:
+            return f"{innermost} (from {' → '.join(deduped[:-1])})"
+        return innermost
+
+    def _load_yaml(self, name: str, text: str) -> list[Any]:
+        try:
+            return list(yaml.load_all(text, Loader=_SafeLoader))
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            if mark is not None:
+                lines = text.splitlines()
+                line = lines[mark.line] if mark.line < len(lines) else ""
+                problem = getattr(error, "problem", None) or str(error)
+                raise TemplateError(
+                    f"{self.templates_dir / name} rendered invalid YAML: line {mark.line + 1} "
+                    f"of the output ({line.strip()!r}): {problem}"
+                ) from error
+            raise TemplateError(
+                f"{self.templates_dir / name} rendered invalid YAML: {error}"
+            ) from error
+
+
+def _minor(version: str) -> tuple[int, ...]:
+    """(1, 37) of "1.37.0" or "v1.37"."""
+    return tuple(int(part) for part in version.removeprefix("v").split(".")[:2])
+
+
+@functools.cache
+def _schema_version(desired: str) -> str:
+    """The newest schema set of kubernetes-validate not newer than `desired`."""
+    wanted = _minor(desired)
+    versions = [v for v in kubernetes_validate.utils.all_versions() if _minor(v) <= wanted]
+    if not versions or wanted > _minor(kubernetes_validate.latest_version()):
+        raise TemplateError(
+            f"kubernetes-validate {kubernetes_validate.__version__} cannot check "
+            f"Kubernetes {desired}"
+        )
+    return versions[-1]
+
+
+@functools.cache
+def _definitions(version: str) -> Any:
+    return kubernetes_validate.utils.schema_contents(
+        f"kubernetes-json-schema/v{version}-local-strict/_definitions.json", version
+    )
+
+
+_VALIDATORS: dict[tuple[str, str, str], Any] = {}
+
+
+def _validator(desired: str, kind: str, api_version: str, what: str) -> tuple[Any, str]:
+    """A strict validator for one kind, as `kubernetes_validate.validate(...,
+    strict=True)` builds it, but built once: that function reads the schema
+    files (megabytes of JSON) on every call, far too slow for a tournament of
+    hundreds of games."""
+    version = _schema_version(desired)
+    key = (version, kind, api_version)
+    if key not in _VALIDATORS:
+        # rbac.authorization.k8s.io/v1 -> rbac-v1, as kubernetes-validate names its files
+        group_version = re.sub(r"^([^./]*)(?:\.[^/]*)?/", r"\1-", api_version)
+        filename = (
+            f"kubernetes-json-schema/v{version}-local-strict/{kind.lower()}-{group_version}.json"
+        )
+        try:
+            schema = kubernetes_validate.utils.schema_contents(filename, version)
+        except FileNotFoundError as error:
+            raise TemplateError(
+                f"{what}: Kubernetes {version} has no kind {kind} in apiVersion {api_version}"
+            ) from error
+        registry: Registry = Resource.from_contents(schema) @ Registry()
+        registry = Resource.from_contents(_definitions(version)) @ registry
+        _VALIDATORS[key] = jsonschema.validators.Draft202012Validator(schema, registry=registry)
+    return _VALIDATORS[key], kubernetes_validate.utils.major_minor(version)
+
+
+def _parameters_from_docs(name: str, docs: list[Any]) -> list[TemplateParameter]:
+    """Check the parameter document's structure (seed §13.3) and read its entries."""
+    if len(docs) != 2:
+        raise TemplateError(
+            f"{name} must render two YAML documents (metadata, then parameters), not {len(docs)}"
+        )
+    meta, body = docs
+    if not isinstance(meta, dict) or not isinstance(meta.get("metadata"), dict):
+        raise TemplateError(f"{name}: the first document needs a mapping `metadata`")
+    if not isinstance(meta["metadata"].get("name"), str) or not meta["metadata"]["name"]:
+        raise TemplateError(f"{name}: the first document needs metadata.name (the tournament)")
+    if not isinstance(body, dict) or not isinstance(body.get("parameters"), list):
+        raise TemplateError(f"{name}: the second document needs a list `parameters`")
+    parameters = []
+    for index, entry in enumerate(body["parameters"]):
+        where = f"{name}: parameters[{index}]"
+        if not isinstance(entry, dict):
+            raise TemplateError(f"{where} must be a mapping, not {type(entry).__name__}")
+        unknown = sorted(set(map(str, entry)) - _PARAMETER_KEYS)
+        if unknown:
+            raise TemplateError(
+                f"{where}: unknown key(s) {', '.join(unknown)} "
+                f"(allowed: {', '.join(sorted(_PARAMETER_KEYS))})"
+            )
+        template = entry.get("template")
+        if not isinstance(template, str) or not template:
+            raise TemplateError(f"{where}.template must be a template name (a string)")
+        variables = entry.get("vars", {})
+        if variables is None:
+            variables = {}
+        if not isinstance(variables, dict):
+            raise TemplateError(f"{where}.vars must be a mapping, not {type(variables).__name__}")
+        sufficient = entry.get("sufficient_containers", [])
+        if sufficient is None:
+            sufficient = []
+        if not isinstance(sufficient, list) or not all(isinstance(c, str) for c in sufficient):
+            raise TemplateError(f"{where}.sufficient_containers must be a list of container names")
+        clash = sorted(set(variables) & set(_RUN_TIME_VARS))
+        if clash:
+            raise TemplateError(
+                f"{where}.vars: {', '.join(clash)} are set by the controller at run time"
+            )
+        parameters.append(TemplateParameter(template, dict(variables), list(sufficient)))
+    if not any(p.sufficient_containers for p in parameters):
+        raise TemplateError(
+            f"{name}: no parameter entry names sufficient_containers, so nothing would "
+            "tell when the game is over (the seed's sim-refbox entry has [run-game])"
+        )
+    return parameters
+
+
+def _pod_containers(objects: Iterable[Mapping[str, Any]]) -> set[str]:
+    """Container names of the pods, as bare names and as pod/container."""
+    names: set[str] = set()
+    for obj in objects:
+        if obj.get("kind") != "Pod":
+            continue
+        pod = (obj.get("metadata") or {}).get("name", "")
+        for container in (obj.get("spec") or {}).get("containers") or []:
+            names |= {container.get("name", ""), f"{pod}/{container.get('name', '')}"}
+    return names
+
+
+def _name_problem(obj: Mapping[str, Any]) -> str:
+    """What the API server would reject about names and labels, which the
+    JSON schemas do not check; "" if nothing."""
+    meta = obj.get("metadata") or {}
+    name = meta.get("name")
+    if not isinstance(name, str) or not name:
+        return "metadata.name is missing"
+    if obj.get("kind") == "Service":
+        if len(name) > _LABEL_MAX or not _DNS_1035_LABEL.fullmatch(name):
+            return f"Service name {name!r} must be a DNS-1035 label (a-z, 0-9, '-', ≤63)"
+    elif len(name) > 253 or not _DNS_SUBDOMAIN.fullmatch(name):
+        return f"metadata.name {name!r} must be a DNS-1123 subdomain (a-z, 0-9, '-', '.')"
+    namespace = meta.get("namespace")
+    if namespace is not None and (
+        len(str(namespace)) > _LABEL_MAX or not _DNS_LABEL.fullmatch(str(namespace))
+    ):
+        return f"metadata.namespace {namespace!r} must be a DNS-1123 label"
+    for key, value in (meta.get("labels") or {}).items():
+        prefix, _, label = str(key).rpartition("/")
+        if (
+            len(label) > _LABEL_MAX
+            or not _LABEL_NAME.fullmatch(label)
+            or (prefix and (len(prefix) > 253 or not _DNS_SUBDOMAIN.fullmatch(prefix)))
+        ):
+            return f"label key {key!r} is not a valid Kubernetes label key"
+        if len(str(value)) > _LABEL_MAX or not _LABEL_VALUE.fullmatch(str(value)):
+            return (
+                f"label {key}={value!r} is not a valid label value (≤63 of A-Z a-z 0-9 . _ -, "
+                "alphanumeric at both ends; use the label_value filter)"
+            )
+    for container in (obj.get("spec") or {}).get("containers") or []:
+        cname = str(container.get("name", ""))
+        if len(cname) > _LABEL_MAX or not _DNS_LABEL.fullmatch(cname):
+            return f"container name {cname!r} must be a DNS-1123 label"
+    return ""

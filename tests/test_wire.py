@@ -1,0 +1,149 @@
+"""Line framing of the refbox protocol (`sim_ctrl.protocol.wire`): encode,
+decode with its JSON-RPC error codes, and `LineBuffer` splitting a byte
+stream into lines, refusing over-long ones without losing the next line.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.wire import DEFAULT_MAX_LINE_BYTES, LineBuffer, WireError, decode, encode
+
+
+# ---- encode / decode -------------------------------------------------------------
+def test_encode_is_one_compact_json_line_with_the_version() -> None:
+    data = encode(msg.request("sync", {"until": 3.5}, 7))
+    assert data.endswith(b"\n")
+    assert data.count(b"\n") == 1
+    assert b" " not in data
+    assert json.loads(data) == {
+        "jsonrpc": "2.0",
+        "method": "sync",
+        "params": {"until": 3.5},
+        "id": 7,
+    }
+
+
+def test_encode_keeps_non_ascii_text_valid_utf8() -> None:
+    data = encode(msg.notification("beacon", {"robot": "Ünïcødé ✓"}))
+    assert decode(data.rstrip(b"\n"))["params"]["robot"] == "Ünïcødé ✓"
+
+
+def test_decode_round_trips_and_drops_the_version() -> None:
+    message = {"id": "a", "error": {"code": msg.FORBIDDEN, "message": "no"}}
+    assert decode(encode(message).rstrip(b"\n")) == message
+
+
+def test_decode_accepts_a_message_without_jsonrpc() -> None:
+    assert decode(b'{"method": "sync"}') == {"method": "sync"}
+
+
+@pytest.mark.parametrize(
+    "line",
+    [b"not json", b'{"method": "sync"', b"\xff\xfe{}", b'{"robot": "\xc3"}', b""],
+    ids=["text", "truncated", "not-utf8", "broken-utf8-in-string", "empty"],
+)
+def test_decode_refuses_what_is_not_utf8_json_with_a_parse_error(line: bytes) -> None:
+    with pytest.raises(WireError) as caught:
+        decode(line)
+    assert caught.value.code == msg.PARSE_ERROR == -32700
+    assert caught.value.request_id is None
+
+
+@pytest.mark.parametrize(
+    "line", [b"[1, 2]", b'[{"method": "sync"}]', b"42", b'"sync"', b"null", b"true"]
+)
+def test_decode_refuses_json_that_is_not_an_object_as_invalid_request(line: bytes) -> None:
+    with pytest.raises(WireError) as caught:
+        decode(line)
+    assert caught.value.code == msg.INVALID_REQUEST == -32600
+
+
+def test_decode_refuses_another_jsonrpc_version_and_keeps_the_id() -> None:
+    with pytest.raises(WireError) as caught:
+        decode(b'{"jsonrpc": "1.0", "method": "sync", "id": 9}')
+    assert caught.value.code == msg.INVALID_REQUEST
+    assert caught.value.request_id == 9
+    assert "2.0" in caught.value.message
+
+
+# ---- LineBuffer ------------------------------------------------------------------
+def test_lines_split_across_chunks_are_joined() -> None:
+    buffer = LineBuffer()
+    assert buffer.feed(b'{"a":') == []
+    assert buffer.feed(b" 1}\n{") == [b'{"a": 1}']
+    assert buffer.feed(b'"b": 2}\n{"c": 3}\n') == [b'{"b": 2}', b'{"c": 3}']
+
+
+def test_a_stream_fed_byte_by_byte_gives_the_same_lines() -> None:
+    stream = b"one\ntwo\r\nthree\n"
+    buffer = LineBuffer()
+    lines = [line for byte in stream for line in buffer.feed(bytes([byte]))]
+    assert lines == [b"one", b"two", b"three"]
+
+
+def test_crlf_is_stripped_and_blank_lines_are_skipped() -> None:
+    buffer = LineBuffer()
+    assert buffer.feed(b"a\r\n\n\r\n   \n\t\r\nb\n") == [b"a", b"b"]
+
+
+def test_a_partial_line_waits_for_its_newline() -> None:
+    buffer = LineBuffer()
+    assert buffer.feed(b"no newline yet") == []
+    assert buffer.feed(b"\n") == [b"no newline yet"]
+
+
+def test_default_limit_is_64_kib() -> None:
+    assert LineBuffer().max_line_bytes == DEFAULT_MAX_LINE_BYTES == 64 * 1024
+
+
+def test_a_line_at_the_limit_is_accepted() -> None:
+    buffer = LineBuffer(max_line_bytes=10)
+    assert buffer.feed(b"x" * 10 + b"\n") == [b"x" * 10]
+
+
+def test_a_too_long_line_in_one_chunk_gives_one_error_and_the_next_line_survives() -> None:
+    buffer = LineBuffer(max_line_bytes=10)
+    out = buffer.feed(b"x" * 11 + b"\nnext\n")
+    assert len(out) == 2
+    error, line = out
+    assert isinstance(error, WireError)
+    assert error.code == msg.INVALID_REQUEST
+    assert "10 bytes" in error.message
+    assert line == b"next"
+
+
+def test_a_too_long_line_without_newline_errors_once_then_resumes_after_it() -> None:
+    buffer = LineBuffer(max_line_bytes=10)
+    first = buffer.feed(b"y" * 50)
+    assert len(first) == 1 and isinstance(first[0], WireError)
+    assert buffer.feed(b"y" * 50) == []  # still the same refused line: no second error
+    assert buffer.feed(b"yyy\nok\n") == [b"ok"]
+
+
+def test_a_huge_line_in_many_chunks_gives_exactly_one_error_and_bounded_memory() -> None:
+    limit = 1024
+    buffer = LineBuffer(max_line_bytes=limit)
+    out: list[bytes | WireError] = buffer.feed(b"before\n")
+    for _ in range(1000):  # ~4 MiB of one line
+        out += buffer.feed(b"z" * 4096)
+        assert len(buffer._buffer) <= limit + 4096
+    out += buffer.feed(b"zzz\n" + b'{"after": true}\n')
+    errors = [item for item in out if isinstance(item, WireError)]
+    assert len(errors) == 1
+    assert [item for item in out if not isinstance(item, WireError)] == [
+        b"before",
+        b'{"after": true}',
+    ]
+
+
+def test_two_too_long_lines_in_a_row_give_two_errors() -> None:
+    buffer = LineBuffer(max_line_bytes=4)
+    out = buffer.feed(b"aaaaaa\n")
+    out += buffer.feed(b"bbbbbb")
+    out += buffer.feed(b"\nok\n")
+    assert [type(item) for item in out] == [WireError, WireError, bytes]
+    assert out[-1] == b"ok"
