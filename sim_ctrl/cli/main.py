@@ -1,7 +1,9 @@
-"""The `sim-ctrl` command line.
+"""The `sim-ctrl` command line: every command of the platform under one name.
 
-`sim-ctrl play` plays one game with in-process reference agents and prints
-the score and a short summary; more commands join as the platform grows.
+`play` plays one game in process; `refbox`, `agent`, `run-game` and `watch`
+run a game over TCP; `create-sim-job`, `create-tournament`, `update-jobs`,
+`run-sim-jobs`, `print-results`, `print-job-info` and `cancel-jobs` run
+tournaments (each is also its own console script).
 """
 
 from __future__ import annotations
@@ -17,8 +19,11 @@ import typer
 
 from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.cli.agent import agent as agent_command
+from sim_ctrl.cli.create import create_sim_job, create_tournament, update_jobs
 from sim_ctrl.cli.options import parse_rules
 from sim_ctrl.cli.refbox import refbox as refbox_command
+from sim_ctrl.cli.results import cancel_jobs, print_job_info, print_results
+from sim_ctrl.cli.run import run_sim_jobs
 from sim_ctrl.cli.rungame import run_game as run_game_command
 from sim_ctrl.cli.watch import watch as watch_command
 from sim_ctrl.sim.game import Game, TeamSetup
@@ -96,6 +101,13 @@ app.command("refbox")(refbox_command)
 app.command("agent")(agent_command)
 app.command("run-game")(run_game_command)
 app.command("watch")(watch_command)
+app.command("create-sim-job")(create_sim_job)
+app.command("create-tournament")(create_tournament)
+app.command("update-jobs")(update_jobs)
+app.command("run-sim-jobs")(run_sim_jobs)
+app.command("print-results")(print_results)
+app.command("print-job-info")(print_job_info)
+app.command("cancel-jobs")(cancel_jobs)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -22,7 +22,7 @@ from sim_ctrl.refbox.settings import DEFAULT_PORT
 
 EXIT_REFBOX = 1
 EXIT_NOBODY = 2
-POLL_SECONDS = 0.2
+POLL_SECONDS = 0.05
 
 
 def run_game(

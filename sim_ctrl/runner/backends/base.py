@@ -76,9 +76,7 @@ class Backend(abc.ABC):
         """
 
     @abc.abstractmethod
-    def wait(
-        self, handle: Handle, sufficient_containers: list[str], timeout: float
-    ) -> WaitOutcome:
+    def wait(self, handle: Handle, sufficient_containers: list[str], timeout: float) -> WaitOutcome:
         """Block until the sufficient containers terminated or `timeout` wall seconds."""
 
     @abc.abstractmethod

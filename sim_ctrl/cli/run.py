@@ -1,0 +1,226 @@
+"""`run-sim-jobs` (also `sim-ctrl run-sim-jobs`): play the queued games (seed §15.2).
+
+Parses the options, builds the renderer and the backend, calls
+`sim_ctrl.runner.controller.run_sim_jobs`, shows a progress line on stderr
+and exits with its code: 0 every claimed job completed, 1 some try failed
+(the jobs are requeued or failed; `print-job-info` says why), 130
+interrupted. SIGINT/SIGTERM once: no more claims, the running games finish;
+twice: the running games are aborted and requeued. Teardown always runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+from pathlib import Path
+from types import FrameType
+from typing import Annotated
+
+import typer
+
+from sim_ctrl.cli.options import (
+    BackendOption,
+    DbOption,
+    TemplatesOption,
+    resolve_db,
+    resolve_templates,
+)
+from sim_ctrl.config import (
+    ENV_LOGS,
+    GAME_TIMEOUT_SECONDS,
+    HEARTBEAT_SECONDS,
+    LEASE_SECONDS,
+    RETRY_BACKOFF_SECONDS,
+    default_logs_dir,
+)
+from sim_ctrl.errors import SimCtrlError
+from sim_ctrl.runner import controller
+from sim_ctrl.runner.backends.base import Backend
+from sim_ctrl.runner.controller import (
+    BackendFactory,
+    RunOptions,
+    RunSummary,
+    Shutdown,
+    default_worker_name,
+)
+from sim_ctrl.runner.progress import ProgressLine
+
+log = logging.getLogger(__name__)
+
+BACKENDS_LATER = ("docker", "kubernetes")
+
+
+def make_backend_factory(name: str, logs_dir: Path | None) -> BackendFactory:
+    """A factory of the named backend.
+
+    Raises:
+        typer.BadParameter: an unknown backend, or one that is not available yet.
+    """
+    if name == "local":
+        from sim_ctrl.runner.backends.local import LocalBackend
+
+        def local() -> Backend:
+            return LocalBackend(logs_dir)
+
+        return local
+    if name in BACKENDS_LATER:
+        raise typer.BadParameter(
+            f"the {name} backend is not available yet; use --backend local",
+            param_hint="--backend",
+        )
+    raise typer.BadParameter(
+        f"unknown backend {name!r}; choose local (docker and kubernetes are coming)",
+        param_hint="--backend",
+    )
+
+
+def run_sim_jobs(
+    tournament: Annotated[
+        str | None, typer.Option(help="Only jobs of this tournament (default: any).")
+    ] = None,
+    parallel: Annotated[int, typer.Option(min=1, help="Games at the same time.")] = 1,
+    run_at_most: Annotated[
+        int | None, typer.Option(min=1, help="Claim at most this many jobs, then stop.")
+    ] = None,
+    retain_logs: Annotated[
+        bool, typer.Option(help="Keep every container's output under --logs-basedir.")
+    ] = False,
+    logs_basedir: Annotated[
+        Path | None,
+        typer.Option(
+            envvar=ENV_LOGS,
+            help=f"Where --retain-logs keeps logs, one folder per game [env {ENV_LOGS}; "
+            "default: the user data folder].",
+            show_default=False,
+        ),
+    ] = None,
+    include_recently_failed: Annotated[
+        bool,
+        typer.Option(help="Retry failed tries at once instead of after the retry backoff."),
+    ] = False,
+    backend: BackendOption = "local",
+    db: DbOption = None,
+    templates: TemplatesOption = None,
+    game_timeout: Annotated[
+        float, typer.Option(min=0.1, help="Wall seconds a game may take before the try fails.")
+    ] = GAME_TIMEOUT_SECONDS,
+    lease_seconds: Annotated[
+        float,
+        typer.Option(
+            envvar="SIM_CTRL_LEASE_SECONDS",
+            min=0.1,
+            help="Wall seconds a claim lasts without a heartbeat; then another runner "
+            "may take the job [env SIM_CTRL_LEASE_SECONDS].",
+        ),
+    ] = LEASE_SECONDS,
+    heartbeat_seconds: Annotated[
+        float,
+        typer.Option(
+            envvar="SIM_CTRL_HEARTBEAT_SECONDS",
+            min=0.01,
+            help="Wall seconds between heartbeats [env SIM_CTRL_HEARTBEAT_SECONDS].",
+        ),
+    ] = HEARTBEAT_SECONDS,
+    retry_backoff_seconds: Annotated[
+        float,
+        typer.Option(
+            envvar="SIM_CTRL_RETRY_BACKOFF_SECONDS",
+            min=0.0,
+            help="Wall seconds before a failed job is tried again "
+            "[env SIM_CTRL_RETRY_BACKOFF_SECONDS].",
+        ),
+    ] = RETRY_BACKOFF_SECONDS,
+    worker: Annotated[
+        str | None,
+        typer.Option(
+            help="This runner's name in the store (default: HOST-PID).", show_default=False
+        ),
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="Show the progress line on stderr.")] = True,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
+) -> None:
+    """Play queued games until none is left: claim, run, store the report."""
+    if verbose:
+        logging.getLogger().setLevel(logging.DEBUG)
+    from sim_ctrl.jobs.render import TemplateRenderer
+
+    logs_dir = (logs_basedir or default_logs_dir()) if retain_logs else None
+    if logs_basedir is not None and not retain_logs:
+        typer.echo("run-sim-jobs: --logs-basedir has no effect without --retain-logs", err=True)
+    factory = make_backend_factory(backend, logs_dir)
+    try:
+        options = RunOptions(
+            tournament=tournament,
+            parallel=parallel,
+            run_at_most=run_at_most,
+            retain_logs=retain_logs,
+            logs_basedir=logs_dir,
+            include_recently_failed=include_recently_failed,
+            lease_seconds=lease_seconds,
+            heartbeat_seconds=heartbeat_seconds,
+            retry_backoff_seconds=retry_backoff_seconds,
+            game_timeout=game_timeout,
+            worker=worker or default_worker_name(),
+        )
+    except ValueError as error:
+        raise typer.BadParameter(str(error)) from error
+    try:
+        renderer = TemplateRenderer(resolve_templates(templates))
+    except SimCtrlError as error:
+        raise typer.BadParameter(str(error), param_hint="--templates") from error
+
+    line = ProgressLine() if progress else None
+    shutdown = Shutdown()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        level = shutdown.request(name)
+        text = (
+            f"run-sim-jobs: {name}: claiming no more jobs; the running games finish "
+            "(again to abort and requeue them)"
+            if level == 1
+            else f"run-sim-jobs: {name}: aborting the running games; they are requeued"
+        )
+        if line is not None:
+            line.message(text)
+        else:
+            typer.echo(text, err=True)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        summary = controller.run_sim_jobs(
+            resolve_db(db), renderer, factory, options, line, shutdown
+        )
+    except SimCtrlError as error:
+        typer.echo(f"run-sim-jobs: {error}", err=True)
+        raise typer.Exit(1) from error
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if line is not None:
+            line.close()
+    typer.echo(summary_text(summary), err=True)
+    if logs_dir is not None:
+        typer.echo(f"run-sim-jobs: logs in {logs_dir}", err=True)
+    raise typer.Exit(summary.exit_code)
+
+
+def summary_text(summary: RunSummary) -> str:
+    """The closing line: what this run did."""
+    rate = summary.claimed / summary.wall_seconds * 3600 if summary.wall_seconds else 0.0
+    text = (
+        f"run-sim-jobs: {summary.completed} completed, {summary.requeued} requeued, "
+        f"{summary.failed} failed, {summary.lost} lost in {summary.wall_seconds:.1f} s"
+        f" ({rate:.0f} games/h)"
+    )
+    if summary.interrupted:
+        text += "; interrupted"
+    for error in summary.errors:
+        text += f"\nrun-sim-jobs: error: {error}"
+    return text
+
+
+def run_sim_jobs_main() -> None:
+    """Console script `run-sim-jobs`."""
+    logging.basicConfig(level=logging.WARNING, format="run-sim-jobs %(levelname)s: %(message)s")
+    typer.run(run_sim_jobs)

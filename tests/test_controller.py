@@ -1,0 +1,263 @@
+"""The controller: one claimed job played on the local backend with the shipped
+templates, a real refbox, run-game and agents, against a real SQLite store.
+
+Games are shortened (the refbox gets `--rule production_time=...`) by a
+renderer wrapper that adjusts the rendered objects as data (STYLE rule 9);
+the same wrapper makes a refbox crash. `collect_report` is tested on its
+own with a tiny in-test backend that only serves logs.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sim_ctrl.agents import make_agent
+from sim_ctrl.config import default_templates_dir
+from sim_ctrl.errors import TemporaryError
+from sim_ctrl.jobs.model import Claim, JobState, TemplateParameter
+from sim_ctrl.jobs.render import TemplateRenderer
+from sim_ctrl.jobs.tournament import create_sim_job
+from sim_ctrl.runner.backends.base import (
+    Backend,
+    ContainerOutcome,
+    GameContext,
+    Handle,
+    Manifest,
+    WaitOutcome,
+)
+from sim_ctrl.runner.backends.local import LocalBackend
+from sim_ctrl.runner.controller import (
+    Result,
+    RunOptions,
+    Shutdown,
+    collect_report,
+    game_namespace,
+    last_json_object,
+    run_job,
+)
+from sim_ctrl.sim.config import RulesConfig
+from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.sim.report import validate_report
+from sim_ctrl.store.base import JobStore, open_store
+
+SHORT_RULES = ("production_time=120", "overtime=0")
+"""Game seconds of a test game (a full one is 900 s of game time, ~2.5 s of wall time)."""
+
+
+class AdjustedRenderer:
+    """The shipped templates, with the refbox container changed by `adjust`."""
+
+    def __init__(self, adjust: Callable[[dict[str, Any]], None]):
+        self.inner = TemplateRenderer(default_templates_dir())
+        self.adjust = adjust
+
+    def render_manifests(
+        self, param: TemplateParameter, *, namespace: str, job_name: str, game_seed: int
+    ) -> list[dict[str, Any]]:
+        objects = self.inner.render_manifests(
+            param, namespace=namespace, job_name=job_name, game_seed=game_seed
+        )
+        for obj in objects:
+            for container in (obj.get("spec") or {}).get("containers") or []:
+                if container["name"] == "refbox":
+                    self.adjust(container)
+        return objects
+
+
+def short_game(container: dict[str, Any]) -> None:
+    container["args"] = [*container.get("args", []), *(f"--rule={r}" for r in SHORT_RULES)]
+
+
+def crashing_refbox(container: dict[str, Any]) -> None:
+    container["args"] = ["--time-mode", "bogus"]  # rcll-refbox refuses it and exits 2
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Iterator[JobStore]:
+    opened = open_store(f"sqlite:///{tmp_path / 'jobs.sqlite'}")
+    yield opened
+    opened.close()
+
+
+def options(**overrides: Any) -> RunOptions:
+    values: dict[str, Any] = {
+        "lease_seconds": 10.0,
+        "heartbeat_seconds": 0.2,
+        "retry_backoff_seconds": 0.0,
+        "game_timeout": 60.0,
+        "worker": "test",
+    }
+    values.update(overrides)
+    return RunOptions(**values)
+
+
+def claim_one(store: JobStore, cyan: str = "greedy", magenta: str = "idle", seed: int = 5) -> Claim:
+    create_sim_job(store, TemplateRenderer(default_templates_dir()), "T", cyan, magenta, seed=seed)
+    claim = store.claim("test", lease_seconds=10.0, retry_backoff_seconds=0.0)
+    assert claim is not None
+    return claim
+
+
+# ---- pure parts --------------------------------------------------------------------
+def test_namespaces_are_dns_labels_unique_per_try() -> None:
+    assert game_namespace("T:000007:A-vs-B", 1) == "sim-t-000007-a-vs-b-1"
+    assert game_namespace("T:000007:A-vs-B", 2) == "sim-t-000007-a-vs-b-2"
+    long_a = game_namespace("Tournament:000001:" + "x" * 80 + "-vs-a", 1)
+    long_b = game_namespace("Tournament:000001:" + "x" * 80 + "-vs-b", 1)
+    assert len(long_a) <= 63 and long_a != long_b and long_a.endswith("-1")
+    assert all((c.isalnum() and c.islower()) or c.isdigit() or c == "-" for c in long_a)
+
+
+def test_the_report_is_the_last_line_that_parses_as_a_json_object() -> None:
+    output = 'starting\n{"a": 1}\n{"report": 2}\n[1, 2]\n{broken\nrun-game: done\n'
+    assert last_json_object(output) == {"report": 2}
+    assert last_json_object("nothing here\n") is None
+
+
+class LogsOnly(Backend):
+    """Serves fixed logs; collect_report needs nothing else."""
+
+    def __init__(self, logs: dict[str, str]):
+        self.outputs = logs
+
+    def launch(self, objects: list[Manifest], context: GameContext) -> Handle:
+        raise NotImplementedError
+
+    def wait(self, handle: Handle, sufficient: list[str], timeout: float) -> WaitOutcome:
+        raise NotImplementedError
+
+    def logs(self, handle: Handle, pod: str, container: str) -> str:
+        return self.outputs.get(f"{pod}/{container}", "")
+
+    def teardown(self, handle: Handle) -> None:
+        raise NotImplementedError
+
+
+def test_collect_report_checks_exit_codes_schema_and_the_game(store: JobStore) -> None:
+    job = claim_one(store).job
+    game = Game(
+        job.seed,
+        TeamSetup(name="greedy", agent=make_agent("idle"), robots=1),
+        TeamSetup(name="idle", agent=make_agent("idle"), robots=1),
+        RulesConfig.from_dict({"production_time": 30.0, "overtime": 0.0}),
+    )
+    good = game.play()
+    good["start-time"] = good["end-time"] = "2026-01-01T00:00:00+00:00"
+    validate_report(good)
+    waited = WaitOutcome(
+        True,
+        False,
+        [
+            ContainerOutcome("rcll-sim", "refbox", "terminated", 0),
+            ContainerOutcome("rcll-sim", "run-game", "terminated", 0),
+        ],
+    )
+
+    def collect(output: str, refbox: str = "") -> dict[str, Any]:
+        backend = LogsOnly({"rcll-sim/run-game": output, "rcll-sim/refbox": refbox})
+        return collect_report(backend, Handle(), waited, ["run-game"], job)
+
+    assert collect("run-game: starting\n" + json.dumps(good) + "\n") == good
+    with pytest.raises(TemporaryError, match="printed no game report"):
+        collect("run-game: lost the refbox\n")
+    with pytest.raises(TemporaryError, match="invalid report"):
+        collect(json.dumps({**good, "winner": "NOBODY"}))
+    with pytest.raises(TemporaryError, match="report of another game"):
+        collect(json.dumps({**good, "seed": job.seed + 1}))
+    waited.containers[0] = ContainerOutcome("rcll-sim", "refbox", "terminated", 1, "Error")
+    with pytest.raises(TemporaryError, match=r"rcll-sim/refbox exited with code 1.*Traceback"):
+        collect(json.dumps(good), refbox="Traceback (most recent call last):\n")
+
+
+# ---- whole games ---------------------------------------------------------------------
+def test_a_claimed_job_is_played_and_completed_with_one_valid_report(
+    store: JobStore,
+) -> None:
+    claim = claim_one(store)
+    outcome = run_job(
+        store, claim, AdjustedRenderer(short_game), LocalBackend(), options(), claim_seconds=0.01
+    )
+    assert outcome.result is Result.COMPLETED, outcome.reason
+    assert outcome.namespace == "sim-t-000001-greedy-vs-idle-1"
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.COMPLETED and job.failures == []
+    report = store.report(job.name)
+    assert report is not None
+    validate_report(report)
+    assert report["teams"] == ["greedy", "idle"] and report["seed"] == 5
+    assert report["rules"]["production_time"] == 120
+    assert report["total-points"][0] > 0 and report["total-points"][1] == 0
+    timings = outcome.timings
+    assert timings.claim == 0.01 and timings.game > 0 and timings.teardown >= 0
+    assert 0 < timings.overhead < 2.0
+
+
+def test_a_crashed_refbox_fails_the_try_at_once_with_its_output(store: JobStore) -> None:
+    claim = claim_one(store)
+    started = time.monotonic()
+    outcome = run_job(store, claim, AdjustedRenderer(crashing_refbox), LocalBackend(), options())
+    assert time.monotonic() - started < 10  # not run-game's connect timeout
+    assert outcome.result is Result.REQUEUED
+    assert "rcll-sim/refbox exited with code 2" in outcome.reason
+    assert "time_mode must be lockstep or realtime" in outcome.reason
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.PENDING and job.tries == 1
+    assert [f.reason for f in job.failures] == [outcome.reason]
+    assert store.report(job.name) is None
+
+
+def test_a_game_over_time_fails_the_try(store: JobStore) -> None:
+    claim = claim_one(store)
+    outcome = run_job(
+        store, claim, AdjustedRenderer(lambda c: None), LocalBackend(), options(game_timeout=0.5)
+    )
+    assert outcome.result is Result.REQUEUED
+    assert "did not end within 0.5 s" in outcome.reason
+    assert "rcll-sim/run-game" in outcome.reason
+
+
+def test_a_permanent_error_says_so_and_counts_a_try(store: JobStore) -> None:
+    claim = claim_one(store)
+    claim.job.params.template_parameters[0].template = "no-such-template"
+    outcome = run_job(store, claim, AdjustedRenderer(short_game), LocalBackend(), options())
+    assert outcome.result is Result.REQUEUED
+    assert outcome.reason.startswith("permanent error")
+    assert "no-such-template.yaml.j2" in outcome.reason
+
+
+def test_an_aborted_game_is_requeued_as_interrupted(store: JobStore) -> None:
+    claim = claim_one(store)
+    shutdown = Shutdown()
+    threading.Timer(0.8, lambda: (shutdown.request("SIGINT"), shutdown.request("SIGINT"))).start()
+    outcome = run_job(
+        store, claim, AdjustedRenderer(lambda c: None), LocalBackend(), options(), shutdown=shutdown
+    )
+    assert outcome.interrupted and outcome.result is Result.REQUEUED
+    assert outcome.reason == "interrupted: the runner was stopped (SIGINT)"
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.PENDING
+
+
+def test_a_lost_lease_abandons_the_game_without_touching_the_job(store: JobStore) -> None:
+    claim = claim_one(store)
+
+    def steal() -> None:
+        # Another runner that finds the lease expired settles it and takes the job.
+        taken = store.claim(
+            "thief", lease_seconds=10.0, retry_backoff_seconds=0.0, now=time.time() + 11
+        )
+        assert taken is not None and taken.job.name == claim.job.name
+
+    threading.Timer(0.8, steal).start()
+    outcome = run_job(store, claim, AdjustedRenderer(lambda c: None), LocalBackend(), options())
+    assert outcome.result is Result.LOST
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.RUNNING and job.claimed_by == "thief"
+    assert job.tries == 2 and store.report(job.name) is None

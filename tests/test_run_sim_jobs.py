@@ -1,0 +1,312 @@
+"""run-sim-jobs end to end on the local backend: a whole tournament, a runner
+killed with SIGKILL mid-game, a refbox that crashes, stopping with SIGINT.
+
+The command runs in process through typer's CliRunner, or as the console
+script in a subprocess where a signal must hit it. Games are shortened in a
+copy of the shipped templates (the refbox gets a `--rule`); a crashing
+refbox is the same copy with a setting the refbox refuses. Processes a
+killed runner leaves behind (they carry SIM_CTRL_NAMESPACE) are killed at
+the end of the test.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from sim_ctrl.agents import AGENTS
+from sim_ctrl.cli.run import run_sim_jobs
+from sim_ctrl.config import default_templates_dir
+from sim_ctrl.jobs.model import JobState
+from sim_ctrl.jobs.render import TemplateRenderer
+from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
+from sim_ctrl.results.standings import standings
+from sim_ctrl.runner.controller import JobOutcome, ProgressUpdate, Result, Shutdown
+from sim_ctrl.runner.progress import ProgressLine, format_duration
+from sim_ctrl.sim.report import validate_report
+from sim_ctrl.store.base import JobStore, open_store
+
+RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
+REFBOX_COMMAND = 'command: ["rcll-refbox"]'
+WAIT = 30.0
+"""Wall seconds any wait of a test may take."""
+
+app = typer.Typer()
+app.command()(run_sim_jobs)
+cli = CliRunner()
+
+
+def templates_copy(tmp_path: Path, refbox_args: list[str], extra_teams: int = 0) -> Path:
+    """The shipped templates with `refbox_args` added to the refbox command, and
+    `extra_teams` more greedy teams (greedy2, greedy3, ...)."""
+    folder = tmp_path / "templates"
+    shutil.copytree(default_templates_dir(), folder)
+    sim = folder / "sim-refbox.yaml.j2"
+    text = sim.read_text()
+    assert REFBOX_COMMAND in text
+    quoted = ", ".join(f'"{arg}"' for arg in ["rcll-refbox", *refbox_args])
+    sim.write_text(text.replace(REFBOX_COMMAND, f"command: [{quoted}]"))
+    for number in range(2, 2 + extra_teams):
+        shutil.copy(folder / "team-greedy.j2", folder / f"team-greedy{number}.j2")
+    return folder
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> str:
+    return f"sqlite:///{tmp_path / 'jobs.sqlite'}"
+
+
+@pytest.fixture
+def store(db: str) -> Iterator[JobStore]:
+    opened = open_store(db)
+    yield opened
+    opened.close()
+
+
+def leftovers(namespace_prefix: str) -> list[int]:
+    """Pids of processes started for games whose namespace starts with the prefix."""
+    pids = []
+    marker = b"SIM_CTRL_NAMESPACE=" + namespace_prefix.encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            environ = (entry / "environ").read_bytes()
+        except OSError:
+            continue
+        if any(var.startswith(marker) for var in environ.split(b"\0")):
+            pids.append(int(entry.name))
+    return pids
+
+
+def kill_leftovers(namespace_prefix: str) -> None:
+    for pid in leftovers(namespace_prefix):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGKILL)
+
+
+def wait_for(predicate, what: str):  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + WAIT
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def runner_process(db: str, templates: Path, tmp_path: Path, *args: str) -> subprocess.Popen[str]:
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    env.pop("SIM_CTRL_DB", None)
+    return subprocess.Popen(
+        [str(RUN_SIM_JOBS), "--db", db, "--templates", str(templates), *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def stop(process: subprocess.Popen[str]) -> None:
+    process.kill()
+    process.communicate(timeout=WAIT)
+
+
+# ---- the tournament ------------------------------------------------------------------
+def test_a_tournament_of_three_teams_runs_to_completion_with_one_report_per_game(
+    tmp_path: Path, db: str, store: JobStore
+) -> None:
+    usable = [team for team in ("greedy", "pddl", "idle") if team in AGENTS]
+    templates = templates_copy(
+        tmp_path, ["--rule", "production_time=300"], extra_teams=3 - len(usable)
+    )
+    teams = [*usable, *(f"greedy{n}" for n in range(2, 2 + 3 - len(usable)))]
+    jobs = create_tournament(store, TemplateRenderer(templates), "E2E", teams, 1, seed=3)
+    assert len(jobs) == 6
+
+    result = cli.invoke(
+        app, ["--db", db, "--templates", str(templates), "--parallel", "2", "--tournament", "E2E"]
+    )
+
+    assert result.exit_code == 0, result.output
+    assert "6 done, 0 failed, 0 remaining" in result.output
+    assert "6 completed, 0 requeued, 0 failed, 0 lost" in result.output
+    stored = store.list_jobs("E2E")
+    assert [job.status for job in stored] == [JobState.COMPLETED] * 6
+    assert all(job.tries == 1 and not job.failures for job in stored)
+    reports = store.reports("E2E")
+    assert sorted(reports) == sorted(job.name for job in jobs)
+    for job in stored:
+        report = reports[job.name]
+        validate_report(report)
+        assert report["teams"] == [job.team_cyan, job.team_magenta]
+        assert report["seed"] == job.seed
+        assert report["rules"]["production_time"] == 300
+    # The standings are those of the stored reports.
+    wins: Counter[str] = Counter()
+    points: Counter[str] = Counter()
+    for job in stored:
+        report = reports[job.name]
+        for index, team in enumerate((job.team_cyan, job.team_magenta)):
+            points[team] += report["total-points"][index]
+            wins[team] += report["winner"] == ("CYAN", "MAGENTA")[index]
+    table = {line.team: line for line in standings(stored, reports)}
+    assert set(table) == set(teams)
+    for team in teams:
+        assert table[team].games == 4
+        assert (table[team].wins, table[team].points_for) == (wins[team], points[team])
+
+
+def test_run_at_most_claims_only_that_many(tmp_path: Path, db: str, store: JobStore) -> None:
+    templates = templates_copy(tmp_path, ["--rule", "production_time=60", "--rule", "overtime=0"])
+    create_tournament(store, TemplateRenderer(templates), "T", ["greedy", "idle"], 1, seed=1)
+    result = cli.invoke(app, ["--db", db, "--templates", str(templates), "--run-at-most", "1"])
+    assert result.exit_code == 0, result.output
+    assert store.counts("T")[JobState.COMPLETED] == 1
+    assert store.counts("T")[JobState.PENDING] == 1
+
+
+# ---- failures ------------------------------------------------------------------------
+def test_a_crashing_refbox_is_retried_and_failed_after_three_tries_with_the_reasons(
+    tmp_path: Path, db: str, store: JobStore
+) -> None:
+    templates = templates_copy(tmp_path, ["--time-mode", "bogus"])
+    job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=2)
+
+    result = cli.invoke(
+        app, ["--db", db, "--templates", str(templates), "--include-recently-failed"]
+    )
+
+    assert result.exit_code == 1, result.output
+    assert "0 completed, 2 requeued, 1 failed" in result.output
+    failed = store.get(job.name)
+    assert failed is not None and failed.status is JobState.FAILED and failed.tries == 3
+    assert [f.attempt for f in failed.failures] == [1, 2, 3]
+    for failure in failed.failures:
+        assert "rcll-sim/refbox exited with code 2" in failure.reason
+        assert "time_mode must be lockstep or realtime" in failure.reason
+    assert store.report(job.name) is None
+
+
+def test_a_runner_killed_mid_game_is_taken_over_after_the_lease(
+    tmp_path: Path, db: str, store: JobStore
+) -> None:
+    templates = templates_copy(tmp_path, [])
+    job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "greedy", seed=4)
+    lease = ["--lease-seconds", "2", "--heartbeat-seconds", "0.3", "--include-recently-failed"]
+    first = runner_process(db, templates, tmp_path, *lease, "--worker", "first")
+    try:
+        wait_for(lambda: leftovers("sim-t-000001-greedy-vs-greedy-1"), "the first try's game")
+        time.sleep(1.0)  # the game is on
+        running = store.get(job.name)
+        assert running is not None and running.status is JobState.RUNNING
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=WAIT)
+
+        second = runner_process(db, templates, tmp_path, *lease, "--worker", "second")
+        output, _ = second.communicate(timeout=WAIT)
+    finally:
+        stop(first)
+        kill_leftovers("sim-t-000001-greedy-vs-greedy-")
+
+    assert second.returncode == 0, output
+    done = store.get(job.name)
+    assert done is not None and done.status is JobState.COMPLETED and done.tries == 2
+    assert len(done.failures) == 1
+    assert done.failures[0].reason.startswith("lease expired (runner first")
+    assert list(store.reports("T")) == [job.name]
+    report = store.report(job.name)
+    assert report is not None
+    validate_report(report)
+
+
+@pytest.mark.parametrize("signals", [1, 2])
+def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
+    tmp_path: Path, db: str, store: JobStore, signals: int
+) -> None:
+    templates = templates_copy(tmp_path, ["--rule", "production_time=300"])
+    first, second = create_tournament(
+        store, TemplateRenderer(templates), "T", ["greedy", "idle"], 1, seed=1
+    )
+    runner = runner_process(db, templates, tmp_path)
+    try:
+        wait_for(lambda: leftovers("sim-t-000001-"), "the first game")
+        for _ in range(signals):
+            runner.send_signal(signal.SIGINT)
+            time.sleep(0.2)
+        output, _ = runner.communicate(timeout=WAIT)
+    finally:
+        stop(runner)
+        kill_leftovers("sim-t-00000")
+
+    assert runner.returncode == 130, output
+    assert "claiming no more jobs" in output
+    played = store.get(first.name)
+    untouched = store.get(second.name)
+    assert played is not None and untouched is not None
+    assert untouched.status is JobState.PENDING and untouched.tries == 0
+    if signals == 1:
+        assert played.status is JobState.COMPLETED
+    else:
+        assert "aborting the running games" in output
+        assert played.status is JobState.PENDING
+        assert played.failures[0].reason.startswith("interrupted")
+    assert not leftovers("sim-t-00000")
+
+
+def test_backends_that_do_not_exist_yet_are_a_clear_error(tmp_path: Path, db: str) -> None:
+    result = cli.invoke(app, ["--db", db, "--backend", "docker"])
+    assert result.exit_code == 2
+    assert "not available yet" in result.output
+
+
+# ---- progress -------------------------------------------------------------------------
+def update(last: JobOutcome | None = None) -> ProgressUpdate:
+    return ProgressUpdate(
+        done=3, failed=1, remaining=2, running=1, elapsed=65.0, eta_seconds=3725.0, last=last
+    )
+
+
+def test_the_progress_line_counts_and_estimates() -> None:
+    assert format_duration(None) == "?"
+    assert format_duration(65) == "1:05"
+    assert format_duration(3725) == "1:02:05"
+    stream = io.StringIO()
+    line = ProgressLine(stream)  # not a TTY: a line per update
+    line(update(JobOutcome("T:000004:A-vs-B", 2, "ns", Result.REQUEUED, "refbox crashed")))
+    assert stream.getvalue() == (
+        "3 done, 1 failed, 2 remaining (1 running) | 1:05 elapsed, ETA 1:02:05"
+        " | T:000004:A-vs-B try 2: requeued: refbox crashed\n"
+    )
+
+
+def test_on_a_terminal_the_line_is_redrawn_in_place() -> None:
+    stream = io.StringIO()
+    line = ProgressLine(stream, in_place=True)
+    line(update())
+    line(update())
+    line.message("SIGINT")
+    line.close()
+    text = stream.getvalue()
+    assert text.count("\r") == 2 and text.endswith("\nSIGINT\n")
+
+
+def test_shutdown_escalates() -> None:
+    shutdown = Shutdown()
+    assert shutdown.request("SIGINT") == 1
+    assert shutdown.stop_claiming.is_set() and not shutdown.abort_games.is_set()
+    assert shutdown.request("SIGTERM") == 2
+    assert shutdown.abort_games.is_set() and shutdown.reason == "SIGTERM"
