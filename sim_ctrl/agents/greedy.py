@@ -1,238 +1,445 @@
 """The `greedy` reference agent: incremental task choice, no long plans.
 
 In the spirit of the seed §10 CLIPS agent: whenever a robot is idle it takes
-the most valuable step that is feasible now, with mutual exclusion on
-machines between the team's robots. This first version delivers C0 products
-(base from the BS, cap buffered from a shelf carrier and mounted at the CS,
-delivered at the DS gate within the order's window) and recovers from failed
-skills, lost prepares and machines that break or go down by dropping what it
-holds and choosing again.
+the most valuable step that is feasible now, and the team's robots exclude
+each other from machines and products by reservations in the shared books
+(`greedy_world.Books`). A product in progress (`Job`) is not tied to a robot:
+its piece moves from machine to machine (BS, the ring stations in ring order,
+the cap station, the DS, seed Figure 4) and any free robot carries it on when
+it waits at an output and its next machine is ready. A robot holding a
+product's piece carries it on as soon as it can; an idle robot chooses, in
+this order:
+
+0. flush a machine left prepared (a put that dropped its piece) when a
+   product waits for it: a DS or RS cannot be unprepared, a spare base is fed;
+1. carry a finished piece on to its next machine (ring, cap, delivery);
+2. take a piece off a machine another product waits for (so that outputs
+   waiting on each other never block for good);
+3. clear pieces nobody owns from outputs, flush machines left prepared;
+4. supply what a product waits for next: a cap buffered from a shelf carrier,
+   an additional base onto a slide;
+5. start the most valuable product whose time has come: a product is planned
+   back from its window start with estimated durations, so the C3 (active
+   from 0) starts early, C2, C1 and C0 as their windows approach; at most one
+   product per robot is in progress;
+6. stock: buffer caps, fill slides (+2 per base, never a 4th: the slide count
+   is kept here since the referee does not publish it);
+7. wait at the output of a piece being processed, or off the sides.
+
+Two products wanting one machine: the one that would lose fewer points by
+waiting goes first (a product that can wait and still make its window
+yields), then the earlier deadline, then the more valuable product. Cap-less
+carrier bases from RETRIEVE_CAP go onto a slide with room (else discarded), a
+ring station is prepared only with the piece in hand at its input, deliveries
+wait until they register inside the window, and a product that can no longer
+be delivered before the end (late deliveries still pay) is abandoned.
+Failures lead to a new choice: a failed skill ends the task and the robot
+chooses anew with what it holds; a broken machine loses its pieces, cap and
+slide in the books; a down machine is not chosen; a side the other team
+blocks makes its machine avoided for a while. The tasks live in
+`greedy_tasks.py`, the bookkeeping in `greedy_world.py`.
 """
 
 from __future__ import annotations
 
-import math
-from collections import Counter
+import logging
 from typing import Any
 
-from sim_ctrl.protocol.tasks import (
-    Acquire,
-    ActionFailed,
-    Prepare,
-    Skill,
-    Task,
-    TaskAgent,
-    WaitUntil,
+from sim_ctrl.agents.greedy_tasks import FREE_STATES, GreedyTasks
+from sim_ctrl.agents.greedy_world import (
+    DELIVERY_POINTS,
+    LATE_POINTS,
+    Job,
+    Step,
+    order_points,
 )
-from sim_ctrl.protocol.world import Order
+from sim_ctrl.protocol.tasks import Task
 
-SHELF_SPOTS = ("LEFT", "MIDDLE", "RIGHT")
-BS_DISPENSING = frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"})
-# Rough game seconds from starting a C0 to its delivery: used to pick orders.
-C0_LEAD_TIME = 170.0
-# Accept an order whose window ends this long before we could deliver (late: +5).
-LATE_SLACK = 40.0
+log = logging.getLogger(__name__)
+
+START_MARGIN = {"C0": 30.0, "C1": 60.0, "C2": 80.0, "C3": 100.0}
+"""Seconds a product is started earlier than its estimate says, by complexity."""
+END_MARGIN = 60.0
+"""Seconds before the end from which waiting risks a product: estimates are rough."""
+FLUSH_AFTER = 5.0
+"""A machine left prepared this long with nobody to use it is flushed with a spare base."""
 
 
-class GreedyAgent(TaskAgent):
+class GreedyAgent(GreedyTasks):
+    """Chooses a task for each idle robot; builds C0 to C3 (see the module docstring)."""
+
     name = "greedy"
 
     def setup(self, hello: dict[str, Any]) -> None:
         super().setup(hello)
-        prefix = hello["color"][0]
-        self.prefix = prefix
-        config = hello.get("config", {})
-        self.cs_for_cap = {
-            config.get("cs1_cap_color", "CAP_GREY"): f"{prefix}-CS1",
-            config.get("cs2_cap_color", "CAP_BLACK"): f"{prefix}-CS2",
-        }
-        self.cap_buffered = dict.fromkeys(self.cs_for_cap.values(), False)
-        self.shelf_taken = dict.fromkeys(self.cs_for_cap.values(), 0)
-        self.reserved: Counter[int] = Counter()
-        self.entering: set[str] = set()
-        ds_time = config.get("ds_processing_time", [20.0, 40.0])
-        self.ds_min = float(ds_time[0])
-        nodes = {node["name"]: node for node in hello["navgraph"]["nodes"]}
-        self.exclusive = {
-            name
-            for name, node in nodes.items()
-            if {"mps", "entry"} & set(node.get("properties", {}))
-        }
-        entry = nodes.get(f"{prefix}-ins-in")
-        ex, ey = (entry["x"], entry["y"]) if entry else (0.0, 3.0)
-        waypoints = sorted(
-            (name for name, node in nodes.items() if not node.get("properties")),
-            key=lambda name: (math.dist((nodes[name]["x"], nodes[name]["y"]), (ex, ey)), name),
-        )
-        self.parking = {
-            robot: waypoints[i % len(waypoints)] if waypoints else f"{prefix}-ins-in"
-            for i, robot in enumerate(hello["robots"])
-        }
+        self.watching: dict[str, int] = {}
+        """Robot -> job whose piece it waits for at the output."""
 
-    # ---- choosing ---------------------------------------------------------
+    def _cc(self) -> dict[str, int]:
+        assert self.world is not None
+        return self.world.ring_requirements
+
+    def _value(self, job: Job) -> int:
+        register = self.now + self.books.remaining_time(job) + self.books.timing.ds
+        register = max(register, float(job.order.delivery_period_begin))
+        return order_points(job.order, register, self._cc())
+
+    def _delivering(self, order_id: int) -> int:
+        self.books.reserved(order_id, self.now)  # expires old entries
+        return sum(1 for o, _ in self.books.delivering if o == order_id)
+
+    def _wanted(self, job: Job) -> bool:
+        """Whether the job's product still pays when finished (late points still do)."""
+        assert self.world is not None
+        order = self.world.orders.get(job.order.id, job.order)
+        if order.remaining(self.world.color) - self._delivering(order.id) <= 0:
+            return False
+        lean = self.books.remaining_time(job, lean=True)
+        return self.now + lean + self.books.timing.ds_min <= self.deadline()
+
+    # ---- readiness ------------------------------------------------------------------
+    def _deliver_from(self, job: Job) -> float:
+        """When the piece may leave for the DS: it must not register before the window."""
+        timing = self.books.timing
+        return job.order.delivery_period_begin - timing.ds_min - timing.handle - 10.0
+
+    def _machine_takes(self, job: Job, step: Step) -> bool:
+        """Whether the next machine can take the job's piece (state and reservation)."""
+        m = step.machine
+        if self.books.busy.get(m) not in (None, job.key) or self._avoided(m):
+            return False
+        state = self.state(m)
+        if state in ("BROKEN", "DOWN", ""):
+            return False
+        if self._outranked(job, step):
+            return False
+        if job.at == m:
+            return True  # its own piece at the output: free once taken
+        if state == "PREPARED":
+            return self.prepared.get(m) == step.params
+        if step.kind == "deliver" and state in ("PROCESSING", "PROCESSED"):
+            return True  # a delivery in progress ends within the DS time
+        return state in FREE_STATES
+
+    def _outranked(self, job: Job, step: Step) -> bool:
+        """Whether another product should have the machine of `step` first.
+
+        Products claim the machine of their next step while their piece is held,
+        waits at an output or is due out of its machine within the time this job
+        would keep the machine; see `_goes_first` for who yields.
+        """
+        books = self.books
+        horizon = self.now + books.use_time(step)
+        for other in books.jobs:
+            if other is job:
+                continue
+            theirs = other.next_step
+            if theirs is None or theirs.machine != step.machine:
+                continue
+            due = other.holder is not None or other.ready or other.worker is not None
+            if not due and other.at is not None and books.ready_at(other) <= horizon:
+                due = True
+            if due and self._goes_first(other, job):
+                return True
+        return False
+
+    def _slack(self, job: Job) -> float:
+        """Seconds the job can be delayed and still deliver within its window."""
+        books = self.books
+        finish = self.now + books.remaining_time(job) + books.supply_wait(job) + books.timing.ds
+        return job.order.delivery_period_end - finish
+
+    def _delay_loss(self, job: Job, delay: float) -> float:
+        """Points lost if the job waits `delay` seconds longer (rules §7.4)."""
+        loss = 0.0
+        if 0.0 <= self._slack(job) < delay:
+            loss += DELIVERY_POINTS - LATE_POINTS  # in window becomes late
+        books = self.books
+        expected = books.remaining_time(job) + books.supply_wait(job) + books.timing.ds
+        if self.now + expected + delay + END_MARGIN > self.deadline():
+            loss += self._value(job)  # it would miss the end of the game
+        return loss
+
+    def _goes_first(self, a: Job, b: Job) -> bool:
+        """Whether `a` should use a machine both want before `b`.
+
+        The order that loses fewer points wins; then the earlier deadline
+        (least slack), then the more valuable product.
+        """
+        step_a, step_b = a.next_step, b.next_step
+        if step_a is None or step_b is None:
+            return step_a is not None
+        loss_if_a = self._delay_loss(b, self.books.use_time(step_a))
+        loss_if_b = self._delay_loss(a, self.books.use_time(step_b))
+        if loss_if_a != loss_if_b:
+            return loss_if_a < loss_if_b
+        slack_a, slack_b = self._slack(a), self._slack(b)
+        if abs(slack_a - slack_b) > 1.0:
+            return slack_a < slack_b
+        return (self._value(a), -a.id) > (self._value(b), -b.id)
+
+    def _ready(self, job: Job) -> bool:
+        """Whether the job's piece can be carried to its next machine now."""
+        step = job.next_step
+        if step is None or not self._machine_takes(job, step):
+            return False
+        books = self.books
+        if step.kind == "ring":
+            return books.available(step.machine) + books.incoming[step.machine] >= step.bases
+        if step.kind == "cap":
+            return books.cap[step.machine]
+        return self.now >= self._deliver_from(job)
+
+    # ---- choosing -------------------------------------------------------------------
     def next_task(self, robot: str) -> Task | None:
         world = self.world
         assert world is not None
         info = world.robots.get(robot)
         if info is None:
             return None
-        for cs in self.cap_buffered:
-            if world.machine_state(cs) == "BROKEN":
-                self.cap_buffered[cs] = False  # a broken CS loses its cap (rules §3.8)
         if not info.in_field:
             return None if robot in self.entering else self._enter(robot)
+        self.watching.pop(robot, None)
+        books = self.books
+        job = books.held_by(robot)
+        if job is not None and not info.holding:
+            books.drop_job(job, f"{robot} lost the piece")
+            job = None
+        if job is not None:
+            if not self._wanted(job):
+                books.drop_job(job, "it can no longer pay")
+                return self._dispose(robot)
+            if self._ready(job):
+                return self._carry(robot, job)
+            step = job.next_step
+            spot = books.paths.aside(f"{step.machine}-I") if step else None
+            return self._idle(robot, spot)
         if info.holding:
-            return self._discard(robot)
-        blocked = self._blocked_output()
+            return self._dispose(robot)
+        return self._choose(robot, info.location)
+
+    def _choose(self, robot: str, here: str) -> Task:
+        books = self.books
+        for job in list(books.jobs):
+            idle = job.holder is None and job.worker is None and (job.at is None or job.ready)
+            if idle and not self._wanted(job):
+                books.drop_job(job, "it can no longer pay")  # a piece left behind is cleared
+        loose = [j for j in books.jobs if j.holder is None and j.worker is None]
+        watched = {job_id for r, job_id in self.watching.items() if r != robot}
+        stale = self._stale_prepared()
+        if stale is not None and self._bs_free() and self._waited_for(stale):
+            return self._flush(robot, stale)  # 0. a product waits for a stale machine
+
+        # 1. carry a piece on
+        best: tuple[tuple[float, float], Job] | None = None
+        for job in loose:
+            if job.ready and job.at is not None and job.id not in watched and self._ready(job):
+                if self._avoided(job.at):
+                    continue
+                key = (float(self._value(job)), -books.travel(here, f"{job.at}-O"))
+                if best is None or key > best[0]:
+                    best = (key, job)
+        if best is not None:
+            return self._collect(robot, best[1], carry=True)
+        # 2. free a machine another product waits for
+        candidates = self._start_candidates()
+        for job in loose:
+            if (
+                job.ready
+                and job.at is not None
+                and self._needed_elsewhere(job, candidates)
+                and self._spare_robot(robot)
+                and not self._avoided(job.at)
+            ):
+                return self._collect(robot, job, carry=False)
+        # 3. unblock machines
+        blocked = self._unowned_output()
         if blocked is not None:
-            return self._clear_output(robot, blocked)
-        choice = self._pick_order()
-        if choice is not None:
-            order, cs = choice
-            return self._produce_c0(robot, order, cs)
-        for cs, buffered in self.cap_buffered.items():
-            if not buffered and cs not in self.locks and self._cs_usable(cs):
-                return self._fill_cap(robot, cs)
-        if info.location in self.exclusive:
-            return self._park(robot)
+            return self._clear(robot, blocked)
+        if stale is not None and self._bs_free():
+            return self._flush(robot, stale)
+        # 4. what products wait for
+        task = self._supply(robot, [*books.jobs, *candidates], urgent=True)
+        if task is not None:
+            return task
+        # 5. a new product
+        ready = [job for job in candidates if self._ready(job)]
+        if ready and self._bs_free():
+            job = max(ready, key=lambda j: (self._value(j), -j.order.delivery_period_end))
+            return self._start_job(robot, job)
+        # 6. stock
+        task = self._supply(robot, [*books.jobs, *candidates], urgent=False)
+        if task is not None:
+            return task
+        # 7. wait where a piece will come out
+        for job in loose:
+            if job.at is not None and not job.ready and job.id not in watched:
+                spot = f"{job.at}-O"
+                if job.at != books.ds and spot not in self._spots_taken(robot):
+                    self.watching[robot] = job.id
+                    return self._idle(robot, spot)
+        return self._idle(robot)
+
+    def _spots_taken(self, robot: str) -> set[str]:
+        assert self.world is not None
+        return {r.location for name, r in self.world.robots.items() if name != robot}
+
+    def _spare_robot(self, robot: str) -> bool:
+        """Whether another robot stays free to supply if this one holds a piece."""
+        assert self.world is not None
+        holders = {job.holder for job in self.books.jobs if job.holder}
+        return any(
+            name != robot and name not in holders and info.in_field
+            for name, info in self.world.robots.items()
+        )
+
+    def _needed_elsewhere(self, job: Job, candidates: list[Job]) -> bool:
+        """Whether the machine holding the job's piece is what another product waits for.
+
+        `candidates` are products that could start now (their first machine counts).
+        """
+        m = job.at
+        if any(c.steps[0].machine == m for c in candidates):
+            return True
+        for other in self.books.jobs:
+            if other is job:
+                continue
+            step = other.next_step
+            if step is not None and step.machine == m and (other.holder or other.ready):
+                return True
+            if m in self.books.cap:
+                upcoming = other.steps[other.done : other.done + 2]
+                if any(s.kind == "cap" and s.machine == m for s in upcoming):
+                    return True
+        return False
+
+    def _unowned_output(self) -> str | None:
+        assert self.world is not None
+        books = self.books
+        for name in self.world.machines:
+            if self.state(name) != "READY-AT-OUTPUT" or name in books.busy or name in self.locks:
+                continue
+            if self._avoided(name) or any(job.at == name for job in books.jobs):
+                continue
+            return name
         return None
 
-    def _cs_usable(self, cs: str) -> bool:
-        assert self.world is not None
-        return self.world.machine_state(cs) in ("IDLE", "")
+    def _waited_for(self, machine: str) -> bool:
+        """Whether a product whose piece is held or ready has `machine` next."""
+        return any(
+            (step := job.next_step) is not None
+            and step.machine == machine
+            and (job.holder is not None or job.ready)
+            for job in self.books.jobs
+        )
 
-    def _blocked_output(self) -> str | None:
-        """An own machine holding a piece at its output that no task will fetch."""
-        assert self.world is not None
-        for name, machine in self.world.machines.items():
-            if machine.state == "READY-AT-OUTPUT" and name not in self.locks:
+    def _stale_prepared(self) -> str | None:
+        """A DS or RS left PREPARED that no product of ours can use."""
+        books = self.books
+        for name in [books.ds, *books.ring_stations]:
+            if self.state(name) != "PREPARED" or name in books.busy or name in self.locks:
+                continue
+            if self.now - books.state_since.get(name, self.now) < FLUSH_AFTER:
+                continue
+            params = self.prepared.get(name)
+            wanted = any(
+                (step := job.next_step) is not None
+                and step.machine == name
+                and step.params == params
+                and (job.holder is not None or job.ready)
+                for job in books.jobs
+            )
+            if not wanted:
                 return name
         return None
 
-    def _pick_order(self) -> tuple[Order, str] | None:
+    def _start_candidates(self) -> list[Job]:
+        """Products of orders whose planned start has come, one per order, best first."""
         world = self.world
         assert world is not None
-        best: tuple[float, int, Order, str] | None = None
-        for order in world.orders.values():
-            if order.complexity != "C0":
+        books = self.books
+        if len(books.jobs) >= len(self.robot_names):
+            return []
+        out: list[Job] = []
+        for order in sorted(world.orders.values(), key=lambda o: o.id):
+            if order.remaining(world.color) - books.reserved(order.id, self.now) <= 0:
                 continue
-            remaining = order.remaining(world.color) - self.reserved[order.id]
-            if remaining <= 0:
+            job = books.new_job(order, world)
+            if job is None:
                 continue
-            cs = self.cs_for_cap.get(order.cap_color)
-            if cs is None or not self.cap_buffered[cs] or cs in self.locks:
-                continue
-            start, end = order.delivery_period_begin, order.delivery_period_end
-            if world.time + C0_LEAD_TIME > end + LATE_SLACK:
-                continue  # cannot make it any more
-            if start - world.time > C0_LEAD_TIME + 60:
-                continue  # too early: we would hold the product for long
-            key = (end, order.id)
-            if best is None or key < (best[0], best[1]):
-                best = (end, order.id, order, cs)
-        return None if best is None else (best[2], best[3])
-
-    # ---- tasks --------------------------------------------------------------
-    def _enter(self, robot: str) -> Task:
-        self.entering.add(robot)
-        number = int(robot.rsplit("R", 1)[1])
-        try:
-            yield Skill(
-                robot,
-                f'drive_into_field{{team="{self.world.color if self.world else ""}", '
-                f"wait={6.0 * (number - 1):.1f}}}",
+            estimate = books.remaining_time(job)
+            start_at = (
+                order.delivery_period_begin
+                - books.timing.ds_min
+                - estimate
+                - START_MARGIN.get(order.complexity, 30.0)
             )
-        finally:
-            self.entering.discard(robot)
+            if self.now < start_at:
+                continue
+            lean = books.remaining_time(job, lean=True)
+            if self.now + lean + books.timing.ds > self.deadline():
+                continue
+            out.append(job)
+        return out
 
-    def _park(self, robot: str) -> Task:
-        yield Skill(robot, f'ppgoto{{place="{self.parking[robot]}"}}')
+    def _supply(self, robot: str, jobs: list[Job], urgent: bool) -> Task | None:
+        """A cap or an additional base some product needs (urgent: needs next)."""
+        books = self.books
+        caps: list[str] = []
+        bases: list[str] = []
+        for job in jobs:
+            steps = job.steps[job.done : job.done + 1] if urgent else job.steps[job.done :]
+            for step in steps:
+                if step.kind == "cap" and step.machine not in caps:
+                    caps.append(step.machine)
+                if step.kind == "ring" and step.machine not in bases:
+                    have = books.available(step.machine) + books.incoming[step.machine]
+                    if have < step.bases:
+                        bases.append(step.machine)
+        if not urgent:
+            caps.extend(cs for cs in self._caps_for_orders() if cs not in caps)
+            bases.extend(rs for rs in books.ring_stations if rs not in bases)
+        for cs in caps:
+            if self._can_buffer(cs):
+                return self._buffer_cap(robot, cs)
+        for rs in bases:
+            if books.room(rs) > 0 and self._slide_usable(rs) and self._bs_free():
+                return self._feed_base(robot, rs)
+        return None
 
-    def _discard(self, robot: str) -> Task:
-        yield Skill(robot, 'ax12gripper{command="OPEN"}')
-
-    def _clear_output(self, robot: str, machine: str) -> Task:
-        yield Acquire(machine, timeout=0.0)
-        yield Skill(robot, f'get_product_from{{place="{machine}", side="output"}}')
-        self.release(robot, machine)
-        yield Skill(robot, 'ax12gripper{command="OPEN"}')
-
-    def _fill_cap(self, robot: str, cs: str) -> Task:
-        """Buffer a cap at `cs` from a shelf carrier; discard the empty base."""
-        yield Acquire(cs, timeout=0.0)
-        spot = SHELF_SPOTS[self.shelf_taken[cs] % len(SHELF_SPOTS)]
-        try:
-            yield Skill(robot, f'get_product_from{{place="{cs}", shelf="{spot}"}}')
-        except ActionFailed as failure:
-            if "empty" in str(failure):
-                self.shelf_taken[cs] += 1
-            raise
-        self.shelf_taken[cs] += 1
-        yield Prepare(cs, {"operation": "RETRIEVE_CAP"})
-        yield Skill(robot, f'bring_product_to{{place="{cs}", side="input"}}')
-        yield WaitUntil(
-            lambda w: w.machine_state(cs) in ("READY-AT-OUTPUT", "BROKEN"),
-            timeout=120.0,
-            what=f"{cs} to retrieve the cap",
-        )
+    def _caps_for_orders(self) -> list[str]:
         assert self.world is not None
-        if self.world.machine_state(cs) == "BROKEN":
-            raise ActionFailed(f"{cs} broke while retrieving the cap")
-        self.cap_buffered[cs] = True
-        yield Skill(robot, f'get_product_from{{place="{cs}", side="output"}}')
-        self.release(robot, cs)
-        yield Skill(robot, 'ax12gripper{command="OPEN"}')
+        out = []
+        for order in self.world.orders.values():
+            cs = self.books.cs_for_cap.get(order.cap_color)
+            if cs is not None and order.remaining(self.world.color) > 0 and cs not in out:
+                out.append(cs)
+        return out
 
-    def _produce_c0(self, robot: str, order: Order, cs: str) -> Task:
-        """Base from the BS, cap at `cs`, deliver at the DS (seed Figure 4, C0)."""
-        order_id = order.id
-        bs, _ds = f"{self.prefix}-BS", f"{self.prefix}-DS"
-        self.reserved[order_id] += 1
-        try:
-            yield Acquire(cs, timeout=0.0)
-            yield Acquire(bs, timeout=60.0)
-            yield Skill(robot, f'ppgoto{{place="{bs}-O"}}')
-            yield Prepare(bs, {"side": "OUTPUT", "color": order.base_color}, accepted=BS_DISPENSING)
-            yield WaitUntil(
-                lambda w: w.machine_state(bs) == "READY-AT-OUTPUT",
-                timeout=30.0,
-                what=f"{bs} to dispense",
-            )
-            yield Skill(robot, f'get_product_from{{place="{bs}", side="output"}}')
-            self.release(robot, bs)
-            yield Skill(robot, f'ppgoto{{place="{cs}-I"}}')
-            yield Prepare(cs, {"operation": "MOUNT_CAP"})
-            yield Skill(robot, f'bring_product_to{{place="{cs}", side="input"}}')
-            self.cap_buffered[cs] = False
-            yield WaitUntil(
-                lambda w: w.machine_state(cs) in ("READY-AT-OUTPUT", "BROKEN"),
-                timeout=120.0,
-                what=f"{cs} to mount the cap",
-            )
-            assert self.world is not None
-            if self.world.machine_state(cs) == "BROKEN":
-                raise ActionFailed(f"{cs} broke while mounting the cap")
-            yield Skill(robot, f'get_product_from{{place="{cs}", side="output"}}')
-            self.release(robot, cs)
-            yield from self._deliver(robot, order)
-        finally:
-            self.reserved[order_id] -= 1
+    def _can_buffer(self, cs: str) -> bool:
+        books = self.books
+        if books.cap[cs] or books.retrieving[cs] or cs in books.busy or self._avoided(cs):
+            return False
+        state = self.state(cs)
+        if state == "PREPARED":
+            return self.prepared.get(cs) == {"operation": "RETRIEVE_CAP"}
+        return state in FREE_STATES
 
-    def _deliver(self, robot: str, order: Order) -> Task:
-        ds = f"{self.prefix}-DS"
-        assert self.world is not None
-        start = order.delivery_period_begin
-        if self.world.time < start - self.ds_min:
-            yield Skill(robot, f'ppgoto{{place="{self.parking[robot]}"}}')
-            yield WaitUntil(lambda w: w.time >= start - self.ds_min, what="the window")
-        yield Acquire(ds, timeout=120.0)
-        yield Skill(robot, f'ppgoto{{place="{ds}-I"}}')
-        gate = order.delivery_gate
-        stale = self.prepared.get(ds)
-        if self.world.machine_state(ds) == "PREPARED" and stale is not None:
-            # A delivery failed after its prepare and a DS cannot be unprepared:
-            # deliver at the gate it waits with rather than block it forever.
-            gate = stale["gate"]
-        yield Prepare(ds, {"gate": gate}, timeout=90.0)
-        yield Skill(robot, f'bring_product_to{{place="{ds}", side="input"}}')
-        self.release(robot, ds)
+    def _slide_usable(self, rs: str) -> bool:
+        return self.state(rs) not in ("BROKEN", "") and not self._avoided(rs)
+
+    def _slide_for_spare(self, here: str) -> str | None:
+        """The ring station a spare base should go to, if any has room."""
+        books = self.books
+        options = []
+        for rs in books.ring_stations:
+            if books.room(rs) <= 0 or not self._slide_usable(rs):
+                continue
+            demand = sum(
+                step.bases
+                for job in books.jobs
+                for step in job.steps[job.done :]
+                if step.kind == "ring" and step.machine == rs
+            )
+            options.append((-(demand - books.available(rs)), books.travel(here, f"{rs}-I"), rs))
+        return min(options)[2] if options else None

@@ -86,7 +86,13 @@ class _Running:
 
 
 class TaskAgent(Agent):
-    """Runs one task coroutine per robot; subclasses pick the tasks."""
+    """Runs one task coroutine per robot; subclasses pick the tasks.
+
+    Subclasses override `next_task` (and maybe `task_failed`); the runtime's
+    own helpers are named `_task_*` so that a subclass does not shadow them.
+    Locks taken with `Acquire` are released when a task fails; a task that
+    ends normally keeps them until it calls `release` (use try/finally).
+    """
 
     def __init__(self) -> None:
         self.world: World | None = None
@@ -132,12 +138,12 @@ class TaskAgent(Agent):
                 del self.prepared[machine]
         if world.running:
             for robot in self.robot_names:
-                self._advance(robot)
+                self._task_advance(robot)
         world.responses.clear()  # every response was seen by the polls above
         out, self._outbox = self._outbox, []
         return out
 
-    def _advance(self, robot: str) -> None:
+    def _task_advance(self, robot: str) -> None:
         for _ in range(50):  # actions that complete at once are chained
             running = self._tasks.get(robot)
             if running is None:
@@ -150,7 +156,7 @@ class TaskAgent(Agent):
             else:
                 if running.action is None:
                     return
-                outcome = self._poll(robot, running.action)
+                outcome = self._task_poll(robot, running.action)
                 if outcome[0] is None:
                     return
             ok, value = outcome
@@ -167,9 +173,9 @@ class TaskAgent(Agent):
             assert self.world is not None
             action.started = self.world.time
             running.action = action
-            self._start(robot, action)
+            self._task_start(robot, action)
 
-    def _start(self, robot: str, action: Action) -> None:
+    def _task_start(self, robot: str, action: Action) -> None:
         if isinstance(action, Skill):
             action.request_id = self.request(
                 msg.EXEC_SKILL, {"robot": action.robot, "skill": action.text}
@@ -178,7 +184,7 @@ class TaskAgent(Agent):
             action.sends = 0
             action.sent_at = None
 
-    def _poll(self, robot: str, action: Action) -> tuple[Any, Any]:
+    def _task_poll(self, robot: str, action: Action) -> tuple[Any, Any]:
         """(True, value) done, (False, reason) failed, (None, None) not yet."""
         world = self.world
         assert world is not None
@@ -198,7 +204,7 @@ class TaskAgent(Agent):
                 return True, ""
             return False, f"{action.text}: {status.message}"
         if isinstance(action, Prepare):
-            return self._poll_prepare(action)
+            return self._task_poll_prepare(action)
         if isinstance(action, WaitUntil):
             if action.predicate(world):
                 return True, None
@@ -215,7 +221,7 @@ class TaskAgent(Agent):
             return None, None
         return False, f"unknown action {action!r}"
 
-    def _poll_prepare(self, action: Prepare) -> tuple[Any, Any]:
+    def _task_poll_prepare(self, action: Prepare) -> tuple[Any, Any]:
         world = self.world
         assert world is not None
         state = world.machine_state(action.machine)
