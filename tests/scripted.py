@@ -1,6 +1,6 @@
 """A scripted agent for whole-game tests: each robot runs a given task script.
 
-Scripts are generators of `sim_ctrl.agents.runtime` actions; the building
+Scripts are generators of `sim_ctrl.protocol.tasks` actions; the building
 blocks below produce the seed's production chains step by step (Figure 4).
 """
 
