@@ -93,9 +93,13 @@ def leftovers(namespace_prefix: str) -> list[int]:
 
 
 def kill_leftovers(namespace_prefix: str) -> None:
+    """Kill them and wait until they are gone, so the next test starts clean."""
     for pid in leftovers(namespace_prefix):
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + WAIT
+    while leftovers(namespace_prefix) and time.monotonic() < deadline:
+        time.sleep(0.05)
 
 
 def wait_for(predicate, what: str):  # type: ignore[no-untyped-def]
@@ -243,7 +247,16 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
     )
     runner = runner_process(db, templates, tmp_path)
     try:
-        wait_for(lambda: leftovers("sim-t-000001-"), "the first game")
+        # The job must be claimed by this runner (not merely processes seen)
+        # before the signal, or it could land while the runner still imports.
+        wait_for(
+            lambda: (
+                (job := store.get(first.name)) is not None
+                and job.status is JobState.RUNNING
+                and leftovers("sim-t-000001-")
+            ),
+            "the first game",
+        )
         for _ in range(signals):
             runner.send_signal(signal.SIGINT)
             time.sleep(0.2)
