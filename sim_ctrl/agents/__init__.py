@@ -25,7 +25,13 @@ def _greedy() -> Agent:
     return GreedyAgent()
 
 
-AGENTS: dict[str, AgentFactory] = {"idle": _idle, "greedy": _greedy}
+def _pddl() -> Agent:
+    from sim_ctrl.agents.pddl.agent import PddlAgent
+
+    return PddlAgent()
+
+
+AGENTS: dict[str, AgentFactory] = {"idle": _idle, "greedy": _greedy, "pddl": _pddl}
 
 
 def make_agent(name: str) -> Agent:
