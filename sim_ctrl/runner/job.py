@@ -1,0 +1,412 @@
+"""One claimed job of run-sim-jobs: play its game on a backend and record the outcome.
+
+`run_job` renders each of the job's template parameters into Kubernetes
+objects (with `namespace`, `job_name` and `game_seed`), launches them all,
+waits until the union of the `sufficient_containers` has terminated
+(heartbeating the claim from a background thread), takes the game report
+from the last JSON line of the run-game container's output, validates it
+and completes the job; teardown always runs.
+
+Failure semantics (DESIGN "Failure semantics"): every failure of a try is
+recorded with `JobStore.fail(reason)`, so the job is requeued until its
+tries are used up and then failed, with one reason per try. Infrastructure
+failures are: a container of the sim pod (a pod that holds a sufficient
+container) exiting non-zero, e.g. a crashed refbox, which fails the try at
+once; run-game exiting non-zero or printing no valid report; the game
+timeout; a backend error. A `PermanentError` (bad template, image without
+local command) fails the try the same way, with "permanent error" in the
+reason: the tries still count, which keeps the store semantics simple (a
+fixed template and `update-jobs` let the remaining tries succeed). A team
+agent that crashes is not a failure here: the game goes on and the report
+says so. If the claim is no longer ours (lease expired and another runner
+took the job), the game is dropped without touching the job. An abort
+(`Shutdown`, second request) records "interrupted" as the reason of the try.
+
+Called by the worker threads of `runner.controller.run_sim_jobs` and by
+tests; `runner.controller` re-exports the public names.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import re
+import threading
+import time
+from typing import Any, Protocol
+
+from sim_ctrl.errors import PermanentError, StoreError, TemporaryError
+from sim_ctrl.jobs.model import Claim, Job, JobState, TemplateParameter
+from sim_ctrl.runner.backends.base import (
+    Backend,
+    ContainerOutcome,
+    GameContext,
+    Handle,
+    Manifest,
+    WaitOutcome,
+)
+from sim_ctrl.runner.model import JobOutcome, Result, RunOptions, Shutdown
+from sim_ctrl.sim.report import validate_report
+from sim_ctrl.store.base import JobStore
+
+__all__ = [
+    "LOG_TAIL_LINES",
+    "NAMESPACE_MAX",
+    "REASON_MAX_CHARS",
+    "REPORT_CONTAINER",
+    "WAIT_SLICE_SECONDS",
+    "Renderer",
+    "collect_report",
+    "game_namespace",
+    "last_json_object",
+    "render_game",
+    "run_job",
+]
+
+log = logging.getLogger(__name__)
+
+REPORT_CONTAINER = "run-game"
+"""The container whose output ends with the game report (seed §13.1)."""
+WAIT_SLICE_SECONDS = 0.1
+"""Wall seconds per backend.wait call: how quickly a crash or an abort is noticed."""
+LOG_TAIL_LINES = 4
+"""Lines of a failed container's output quoted in the failure reason."""
+REASON_MAX_CHARS = 1500
+"""Longest failure reason stored (the logs hold the rest)."""
+NAMESPACE_MAX = 63
+"""DNS-1123 label length limit (Kubernetes namespaces)."""
+
+
+class Renderer(Protocol):
+    """What the controller needs of `sim_ctrl.jobs.render.TemplateRenderer`."""
+
+    def render_manifests(
+        self, param: TemplateParameter, *, namespace: str, job_name: str, game_seed: int
+    ) -> list[dict[str, Any]]: ...
+
+
+class _Interrupted(Exception):
+    pass
+
+
+class _LeaseLost(Exception):
+    pass
+
+
+def game_namespace(job_name: str, attempt: int) -> str:
+    """A DNS-1123 namespace for one try: `T:000007:A-vs-B`, try 2 -> `sim-t-000007-a-vs-b-2`.
+
+    Names too long for 63 characters are cut and made unique with a hash.
+    """
+    base = "sim-" + (re.sub(r"[^a-z0-9]+", "-", job_name.lower()).strip("-") or "job")
+    suffix = f"-{attempt}"
+    if len(base) + len(suffix) > NAMESPACE_MAX:
+        digest = hashlib.sha1(job_name.encode()).hexdigest()[:8]
+        base = base[: NAMESPACE_MAX - len(suffix) - len(digest) - 1].rstrip("-") + "-" + digest
+    return base + suffix
+
+
+def render_game(renderer: Renderer, job: Job, namespace: str) -> tuple[list[Manifest], list[str]]:
+    """All objects of the job's game and the union of its sufficient containers.
+
+    Raises:
+        PermanentError: a template is missing or does not render (TemplateError).
+    """
+    objects: list[Manifest] = []
+    sufficient: list[str] = []
+    for param in job.params.template_parameters:
+        objects.extend(
+            renderer.render_manifests(
+                param, namespace=namespace, job_name=job.name, game_seed=job.seed
+            )
+        )
+        sufficient.extend(c for c in param.sufficient_containers if c not in sufficient)
+    if not objects:
+        raise PermanentError(f"job {job.name} has no manifests to run: re-create it")
+    return objects, sufficient
+
+
+def run_job(
+    store: JobStore,
+    claim: Claim,
+    renderer: Renderer,
+    backend: Backend,
+    options: RunOptions,
+    *,
+    shutdown: Shutdown | None = None,
+    claim_seconds: float = 0.0,
+) -> JobOutcome:
+    """Play one claimed job to its end and record the outcome in the store.
+
+    Never raises for a failed game: the failure is recorded with
+    `store.fail` and returned. The store must be usable from a second thread
+    (the heartbeats); both stores are.
+
+    Args:
+        store: where the job was claimed.
+        claim: the claim (job and token).
+        renderer: renders the template parameters into Kubernetes objects.
+        backend: runs the objects.
+        options: timeouts, lease and heartbeat interval.
+        shutdown: checked while the game runs; an abort fails the try as interrupted.
+        claim_seconds: how long the claim took (reported in the timings).
+
+    Returns:
+        What happened, with the reason of a failed try and the timings.
+    """
+    job = claim.job
+    namespace = game_namespace(job.name, job.tries)
+    context = GameContext(job_name=job.name, namespace=namespace)
+    outcome = JobOutcome(job.name, job.tries, namespace, Result.LOST)
+    timings = outcome.timings
+    timings.claim = claim_seconds
+    heartbeat = _Heartbeat(store, claim, options.lease_seconds, options.heartbeat_seconds)
+    heartbeat.start()
+    handle: Handle | None = None
+    try:
+        started = time.perf_counter()
+        objects, sufficient = render_game(renderer, job, namespace)
+        timings.render = time.perf_counter() - started
+        if shutdown is not None and shutdown.abort_games.is_set():
+            raise _Interrupted(shutdown.reason)
+
+        started = time.perf_counter()
+        handle = backend.launch(objects, context)
+        timings.launch = time.perf_counter() - started
+
+        started = time.perf_counter()
+        waited = _wait_for_game(backend, handle, sufficient, options, shutdown, heartbeat)
+        timings.game = time.perf_counter() - started
+
+        started = time.perf_counter()
+        report = collect_report(backend, handle, waited, sufficient, job)
+        timings.collect = time.perf_counter() - started
+
+        started = time.perf_counter()
+        stored = store.complete(job.name, claim.token, report)
+        timings.store = time.perf_counter() - started
+        if stored:
+            outcome.result = Result.COMPLETED
+        else:
+            outcome.reason = "the claim was taken over before the report was stored"
+            log.warning("%s: %s; report dropped", job.name, outcome.reason)
+    except _LeaseLost:
+        outcome.reason = "the lease was lost (another runner may have taken the job)"
+        log.warning("%s: %s; game abandoned", job.name, outcome.reason)
+    except _Interrupted as stop:
+        outcome.interrupted = True
+        _record_failure(store, claim, outcome, f"interrupted: the runner was stopped ({stop})")
+    except Exception as error:
+        if isinstance(error, PermanentError):
+            reason = f"permanent error (a retry will not help until it is fixed): {error}"
+        elif isinstance(error, TemporaryError):
+            reason = str(error)
+        else:
+            log.exception("%s: unexpected error", job.name)
+            reason = f"internal error: {type(error).__name__}: {error}"
+        _record_failure(store, claim, outcome, reason)
+    finally:
+        if handle is not None:
+            started = time.perf_counter()
+            try:
+                backend.teardown(handle)
+            except Exception:
+                log.exception("%s: teardown of %s failed", job.name, namespace)
+            timings.teardown = time.perf_counter() - started
+        heartbeat.stop()
+    log.info(
+        "%s (try %d): %s in %.2f s%s",
+        job.name,
+        job.tries,
+        outcome.result,
+        timings.game,
+        f": {outcome.reason}" if outcome.reason else "",
+    )
+    return outcome
+
+
+def _record_failure(store: JobStore, claim: Claim, outcome: JobOutcome, reason: str) -> None:
+    reason = _shorten(reason, REASON_MAX_CHARS)
+    outcome.reason = reason
+    started = time.perf_counter()
+    try:
+        state = store.fail(claim.job.name, claim.token, reason)
+    except StoreError as error:
+        log.error("%s: cannot record the failure (%s): %s", claim.job.name, reason, error)
+        outcome.result = Result.LOST
+        return
+    finally:
+        outcome.timings.store = time.perf_counter() - started
+    if state is None:
+        outcome.result = Result.LOST
+    elif state is JobState.FAILED:
+        outcome.result = Result.FAILED
+    else:
+        outcome.result = Result.REQUEUED
+
+
+def _wait_for_game(
+    backend: Backend,
+    handle: Handle,
+    sufficient: list[str],
+    options: RunOptions,
+    shutdown: Shutdown | None,
+    heartbeat: _Heartbeat,
+) -> WaitOutcome:
+    """Wait in short slices, so that a crash, an abort or a lost lease is noticed at once.
+
+    Raises:
+        TemporaryError: a container of the sim pod crashed, or the game timed out.
+        _Interrupted, _LeaseLost.
+    """
+    deadline = time.monotonic() + options.game_timeout
+    sim_pods: set[str] | None = None
+    while True:
+        remaining = deadline - time.monotonic()
+        waited = backend.wait(handle, sufficient, max(0.0, min(WAIT_SLICE_SECONDS, remaining)))
+        if waited.finished:
+            return waited
+        if sim_pods is None:
+            sim_pods = _pods_of(waited, sufficient)
+        crashed = [
+            c
+            for c in waited.containers
+            if c.pod in sim_pods and c.state == "terminated" and c.exit_code not in (0, None)
+        ]
+        if crashed:
+            raise TemporaryError(
+                "the game's infrastructure failed: "
+                + "; ".join(_describe(backend, handle, c) for c in crashed)
+            )
+        if shutdown is not None and shutdown.abort_games.is_set():
+            raise _Interrupted(shutdown.reason)
+        if heartbeat.lost.is_set():
+            raise _LeaseLost
+        if remaining <= WAIT_SLICE_SECONDS:
+            running = ", ".join(c.key for c in waited.containers if c.state == "running")
+            raise TemporaryError(
+                f"the game did not end within {options.game_timeout:g} s "
+                f"(still running: {running or 'nothing'})"
+            )
+
+
+def _pods_of(waited: WaitOutcome, sufficient: list[str]) -> set[str]:
+    """The pods holding sufficient containers: the sim pod, off limits for teams (seed §13.1)."""
+    if not sufficient:
+        return set()
+    return {c.pod for c in waited.containers if c.key in sufficient or c.container in sufficient}
+
+
+def collect_report(
+    backend: Backend, handle: Handle, waited: WaitOutcome, sufficient: list[str], job: Job
+) -> dict[str, Any]:
+    """The game report from the run-game container's output, validated.
+
+    The report is the last line of the output that parses as a JSON object;
+    it must pass `validate_report` and be the report of this job's game
+    (its teams and seed).
+
+    Raises:
+        TemporaryError: run-game failed, printed no report, or an invalid one.
+    """
+    candidates = [c for c in waited.containers if c.container == REPORT_CONTAINER] or [
+        c for c in waited.containers if c.key in sufficient or c.container in sufficient
+    ]
+    if not candidates:
+        raise TemporaryError(f"no {REPORT_CONTAINER} container in the game to read a report from")
+    source = candidates[0]
+    problems = [
+        _describe(backend, handle, c)
+        for c in waited.containers
+        if c.pod == source.pod and c.state == "terminated" and c.exit_code not in (0, None)
+    ]
+    if problems:
+        raise TemporaryError("the game's infrastructure failed: " + "; ".join(problems))
+    output = backend.logs(handle, source.pod, source.container)
+    report = last_json_object(output)
+    if report is None:
+        raise TemporaryError(
+            f"{source.key} printed no game report; its output ends: {_tail(output)!r}"
+        )
+    try:
+        validate_report(report)
+    except ValueError as error:
+        raise TemporaryError(f"{source.key} printed an invalid report: {error}") from error
+    expected = [job.team_cyan, "" if job.team_magenta in ("", "none") else job.team_magenta]
+    if report.get("teams") != expected or report.get("seed") != job.seed:
+        raise TemporaryError(
+            f"{source.key} printed the report of another game: teams {report.get('teams')} "
+            f"seed {report.get('seed')}, expected teams {expected} seed {job.seed}"
+        )
+    return report
+
+
+def last_json_object(output: str) -> dict[str, Any] | None:
+    """The last line of `output` that parses as a JSON object."""
+    for line in reversed(output.splitlines()):
+        line = line.strip()
+        if not line.startswith("{"):
+            continue
+        try:
+            value = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(value, dict):
+            return value
+    return None
+
+
+def _describe(backend: Backend, handle: Handle, container: ContainerOutcome) -> str:
+    try:
+        tail = _tail(backend.logs(handle, container.pod, container.container))
+    except Exception as error:  # the logs are a courtesy; the exit code is the news
+        tail = f"(no logs: {error})"
+    return (
+        f"{container.key} exited with code {container.exit_code}"
+        f"{f' ({container.reason})' if container.reason else ''}: {tail}"
+    )
+
+
+def _tail(output: str) -> str:
+    lines = [line for line in output.strip().splitlines() if line.strip()]
+    return _shorten(" | ".join(lines[-LOG_TAIL_LINES:]), 400) if lines else "(no output)"
+
+
+def _shorten(text: str, limit: int) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _Heartbeat(threading.Thread):
+    """Extends the claim's lease every `interval` wall seconds until stopped.
+
+    A store error is logged and retried at the next beat (the lease is long
+    enough for a few misses); a refused heartbeat means the claim is gone:
+    `lost` is set and the game is abandoned.
+    """
+
+    def __init__(self, store: JobStore, claim: Claim, lease: float, interval: float):
+        super().__init__(name=f"heartbeat {claim.job.name}", daemon=True)
+        self.store = store
+        self.claim = claim
+        self.lease = lease
+        self.interval = interval
+        self.lost = threading.Event()
+        self._stopped = threading.Event()
+
+    def run(self) -> None:
+        while not self._stopped.wait(self.interval):
+            try:
+                alive = self.store.heartbeat(self.claim.job.name, self.claim.token, self.lease)
+            except StoreError as error:
+                log.warning("%s: heartbeat failed: %s", self.claim.job.name, error)
+                continue
+            if not alive:
+                log.warning("%s: the claim is no longer ours", self.claim.job.name)
+                self.lost.set()
+                return
+
+    def stop(self) -> None:
+        self._stopped.set()
+        if self.is_alive() and self is not threading.current_thread():
+            self.join()
