@@ -223,13 +223,16 @@ def test_a_game_over_time_fails_the_try(store: JobStore) -> None:
     assert "rcll-sim/run-game" in outcome.reason
 
 
-def test_a_permanent_error_says_so_and_counts_a_try(store: JobStore) -> None:
+def test_a_permanent_error_says_so_and_fails_the_job_at_once(store: JobStore) -> None:
     claim = claim_one(store)
     claim.job.params.template_parameters[0].template = "no-such-template"
     outcome = run_job(store, claim, AdjustedRenderer(short_game), LocalBackend(), options())
-    assert outcome.result is Result.REQUEUED
+    assert outcome.result is Result.FAILED
     assert outcome.reason.startswith("permanent error")
     assert "no-such-template.yaml.j2" in outcome.reason
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.FAILED and job.tries == 1
+    assert [f.reason for f in job.failures] == [outcome.reason]
 
 
 def test_an_aborted_game_is_requeued_as_interrupted(store: JobStore) -> None:

@@ -623,3 +623,16 @@ def test_mongo_hides_a_report_left_by_an_interrupted_requeue() -> None:
     assert store.complete("a", again.token, {"new": True}, now=T0 + 3)
     assert store.report("a") == {"new": True}
     assert store._reports.count_documents({"name": "a"}) == 1
+
+
+def test_a_permanent_failure_fails_the_job_at_once(store: JobStore) -> None:
+    """Retrying cannot help a permanent error (STYLE rule 6): failed after one try."""
+    store.add_jobs([make_job("T:000001:A-vs-B")])
+    claim = store.claim("w", lease_seconds=60, retry_backoff_seconds=0, now=100.0)
+    assert claim is not None
+    state = store.fail(claim.job.name, claim.token, "no such image", now=101.0, permanent=True)
+    assert state is JobState.FAILED
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.FAILED and job.tries == 1
+    assert [f.reason for f in job.failures] == ["no such image"]
+    assert store.claim("w", lease_seconds=60, retry_backoff_seconds=0, now=200.0) is None

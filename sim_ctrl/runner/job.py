@@ -14,9 +14,9 @@ failures are: a container of the sim pod (a pod that holds a sufficient
 container) exiting non-zero, e.g. a crashed refbox, which fails the try at
 once; run-game exiting non-zero or printing no valid report; the game
 timeout; a backend error. A `PermanentError` (bad template, image without
-local command) fails the try the same way, with "permanent error" in the
-reason: the tries still count, which keeps the store semantics simple (a
-fixed template and `update-jobs` let the remaining tries succeed). A team
+local command) fails the job at once, with "permanent error" in the
+reason: retrying cannot help (after the fix, create-sim-job plays the game
+again). A team
 agent that crashes is not a failure here: the game goes on and the report
 says so. If the claim is no longer ours (lease expired and another runner
 took the job), the game is dropped without touching the job. An abort
@@ -198,14 +198,17 @@ def run_job(
         outcome.interrupted = True
         _record_failure(store, claim, outcome, f"interrupted: the runner was stopped ({stop})")
     except Exception as error:
-        if isinstance(error, PermanentError):
-            reason = f"permanent error (a retry will not help until it is fixed): {error}"
+        permanent = isinstance(error, PermanentError)
+        if permanent:
+            reason = (
+                f"permanent error (retrying cannot help; fix it and create the game again): {error}"
+            )
         elif isinstance(error, TemporaryError):
             reason = str(error)
         else:
             log.exception("%s: unexpected error", job.name)
             reason = f"internal error: {type(error).__name__}: {error}"
-        _record_failure(store, claim, outcome, reason)
+        _record_failure(store, claim, outcome, reason, permanent=permanent)
     finally:
         if handle is not None:
             started = time.perf_counter()
@@ -226,12 +229,14 @@ def run_job(
     return outcome
 
 
-def _record_failure(store: JobStore, claim: Claim, outcome: JobOutcome, reason: str) -> None:
+def _record_failure(
+    store: JobStore, claim: Claim, outcome: JobOutcome, reason: str, *, permanent: bool = False
+) -> None:
     reason = _shorten(reason, REASON_MAX_CHARS)
     outcome.reason = reason
     started = time.perf_counter()
     try:
-        state = store.fail(claim.job.name, claim.token, reason)
+        state = store.fail(claim.job.name, claim.token, reason, permanent=permanent)
     except StoreError as error:
         log.error("%s: cannot record the failure (%s): %s", claim.job.name, reason, error)
         outcome.result = Result.LOST

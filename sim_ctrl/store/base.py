@@ -101,8 +101,17 @@ class JobStore(abc.ABC):
         lost reply) returns True and keeps the report stored first."""
 
     @abc.abstractmethod
-    def fail(self, name: str, token: str, reason: str, now: float | None = None) -> JobState | None:
-        """Record a failed try: pending again (tries < max_tries) or failed.
+    def fail(
+        self,
+        name: str,
+        token: str,
+        reason: str,
+        now: float | None = None,
+        *,
+        permanent: bool = False,
+    ) -> JobState | None:
+        """Record a failed try: pending again (tries < max_tries) or failed;
+        with `permanent` (retrying cannot help) failed at once.
         Returns the new state, or None if the token is no longer current."""
 
     # ---- operator actions ----------------------------------------------------

@@ -405,7 +405,15 @@ class MongoJobStore(JobStore):
                 self._reports.replace_one({"name": name}, doc)  # lost an upsert race
         return True
 
-    def fail(self, name: str, token: str, reason: str, now: float | None = None) -> JobState | None:
+    def fail(
+        self,
+        name: str,
+        token: str,
+        reason: str,
+        now: float | None = None,
+        *,
+        permanent: bool = False,
+    ) -> JobState | None:
         now = time.time() if now is None else now
         if not token:
             return None
@@ -416,7 +424,8 @@ class MongoJobStore(JobStore):
                 return None
             worker = doc.get("claimed_by", "")
             failure = Failure(doc["tries"], reason, now, worker)
-            state = JobState.PENDING if doc["tries"] < doc["max_tries"] else JobState.FAILED
+            retry = doc["tries"] < doc["max_tries"] and not permanent
+            state = JobState.PENDING if retry else JobState.FAILED
             result = self._jobs.update_one(
                 guard,
                 {

@@ -474,7 +474,15 @@ class SqliteJobStore(JobStore):
             )
         return True
 
-    def fail(self, name: str, token: str, reason: str, now: float | None = None) -> JobState | None:
+    def fail(
+        self,
+        name: str,
+        token: str,
+        reason: str,
+        now: float | None = None,
+        *,
+        permanent: bool = False,
+    ) -> JobState | None:
         now = time.time() if now is None else now
         if not token:
             return None
@@ -487,7 +495,8 @@ class SqliteJobStore(JobStore):
             if row is None:
                 return None
             failure = Failure(row["tries"], reason, now, row["claimed_by"])
-            state = JobState.PENDING if row["tries"] < row["max_tries"] else JobState.FAILED
+            retry = row["tries"] < row["max_tries"] and not permanent
+            state = JobState.PENDING if retry else JobState.FAILED
             conn.execute(
                 "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
                 "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
