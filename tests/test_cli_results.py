@@ -96,8 +96,10 @@ def db(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.Monke
         def close(self) -> None:  # the shared in-memory client must outlive one command
             pass
 
-    def fake_open(url: str) -> JobStore:
-        return KeepOpen(client) if url == "mongomock://shared" else open_store(url)
+    def fake_open(url: str, *, create: bool = True) -> JobStore:
+        if url == "mongomock://shared":
+            return KeepOpen(client)
+        return open_store(url, create=create)
 
     monkeypatch.setattr(cli, "open_store", fake_open)
     return "mongomock://shared"
@@ -497,3 +499,16 @@ def test_console_scripts(
         main()
     assert exit_info.value.code == 0
     assert f"Usage: {name}" in capsys.readouterr().out
+
+
+def test_read_only_commands_do_not_create_a_store(tmp_path: Path) -> None:
+    """print-results on a store that does not exist says so and leaves no file behind."""
+    missing = tmp_path / "nothing-here" / "jobs.sqlite"
+    for command in (cli.print_results_app, cli.print_job_info_app, cli.cancel_jobs_app):
+        args = ["--db", str(missing)]
+        args += ["T:000001:A-vs-B"] if command is cli.print_job_info_app else []
+        args += ["--tournament", "T"] if command is cli.cancel_jobs_app else []
+        result = runner.invoke(command, args)
+        assert result.exit_code == 2, result.output
+        assert "no job store at" in result.output
+    assert not missing.exists() and not missing.parent.exists()

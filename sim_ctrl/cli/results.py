@@ -59,7 +59,7 @@ def _store(db: str | None, command: str) -> Iterator[JobStore]:
     """Open the store; a StoreError exits 1, a bad URL 2, and the store is closed."""
     url = resolve_db(db)
     try:
-        store = open_store(url)
+        store = open_store(url, create=False)
     except PermanentError as error:
         _usage_error(command, str(error))
     except StoreError as error:

@@ -155,7 +155,7 @@ class DuplicateJobError(Exception):
         return cls(f"job name(s) taken already, nothing was stored: {shown}", names)
 
 
-def open_store(url: str) -> JobStore:
+def open_store(url: str, *, create: bool = True) -> JobStore:
     """Open the store a URL names.
 
     `sqlite:///abs/path.sqlite`, `sqlite://relative.sqlite` or a plain path
@@ -163,8 +163,12 @@ def open_store(url: str) -> JobStore:
     `mongodb+srv://…` gives MongoDB through pymongo (database from the URL
     path, default `sim_ctrl`); `mongomock://` an in-memory MongoDB for tests.
 
+    With `create=False` (the read-only commands) a missing SQLite file is an
+    error instead of a new, empty store.
+
     Raises:
-        BadStoreUrlError: any other scheme, with the accepted forms.
+        BadStoreUrlError: any other scheme, with the accepted forms, or a
+            missing SQLite file with `create=False`.
     """
     from sim_ctrl.errors import BadStoreUrlError
 
@@ -175,6 +179,8 @@ def open_store(url: str) -> JobStore:
     if url.startswith("sqlite:"):
         from sim_ctrl.store.sqlite import SqliteJobStore
 
+        if not create:
+            _require_file(url[len("sqlite://") :])
         return SqliteJobStore.from_url(url)
     if "://" in url:
         raise BadStoreUrlError(
@@ -183,4 +189,18 @@ def open_store(url: str) -> JobStore:
         )
     from sim_ctrl.store.sqlite import SqliteJobStore
 
+    if not create:
+        _require_file(url)
     return SqliteJobStore(url)
+
+
+def _require_file(path: str) -> None:
+    from pathlib import Path
+
+    from sim_ctrl.errors import BadStoreUrlError
+
+    if path != ":memory:" and not Path(path).expanduser().exists():
+        raise BadStoreUrlError(
+            f"no job store at {path}: create a tournament first (create-tournament) "
+            "or point --db / SIM_CTRL_DB at the store you used"
+        )
