@@ -48,6 +48,10 @@ def test_deterministic_switches_off_every_chance() -> None:
         ({"prepare_loss_probability": 1.5}, "probability in [0, 1]"),
         ({"max_robots": True}, "expected a whole number"),
         ({"cs1_cap_color": 3}, "expected a string"),
+        ({"cs1_cap_color": "CAP_RED"}, "expected one of CAP_BLACK, CAP_GREY"),
+        ({"down_duration": [30.5, 60]}, "whole numbers"),
+        ({"max_rounds_per_instant": 0}, "must be at least 1"),
+        ({"max_robots": 4}, "must be at most 3"),
     ],
 )
 def test_bad_overrides_say_what_to_fix(overrides: dict, message: str) -> None:

@@ -529,3 +529,11 @@ def test_occupied_side_is_taken_when_the_first_robot_leaves_in_time() -> None:
     ]
     assert [e["t"] for e in last_leg] == [50.0]  # it moved on as soon as C-R1 left
     assert goto[0]["t"] > 50.0
+
+
+def test_a_single_team_game_at_zero_ends_at_900_without_overtime() -> None:
+    """Rules §1.5: overtime decides a tie between two teams; a lone team has none."""
+    report = Game(2, TeamSetup("solo", make_agent("idle"), agent_name="solo"), None).play()
+    assert report["game-time-end"] == 900.0
+    assert report["overtime"] is False
+    assert report["winner"] == "CYAN"

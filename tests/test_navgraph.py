@@ -331,13 +331,3 @@ def test_to_dict_round_trip(games: dict[int, tuple[dict[str, MachinePlacement], 
     for a, b in (("C-BS-O", "M-DS-I"), ("C-ins-1", "C-CS2-O")):
         assert rebuilt.cost(a, b) == pytest.approx(graph.cost(a, b), abs=0.05)
     assert rebuilt.search_path_from_pose(4.4, -0.6, "C-DS-I").nodes[0] == "C-ins-2"
-
-
-def test_build_time(games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]]) -> None:
-    """Seed §7.2 (dynamically generated graph, one per game): time the build, assert nothing."""
-    placements = [p for p, _ in games.values()]
-    t0 = time.perf_counter()
-    for placement in placements:
-        NavGraph.build(placement)
-    per_game = (time.perf_counter() - t0) / len(placements)
-    print(f"\nnavgraph build: {1000 * per_game:.2f} ms per game")

@@ -131,19 +131,44 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+AT_LEAST_ONE = frozenset(
+    {"max_rounds_per_instant", "max_requests_per_step", "shelf_slots", "max_robots"}
+)
+"""Options that make no game at 0 (agents never called, no caps, no robots)."""
+AT_MOST = {"shelf_slots": 3, "max_robots": 3}
+"""A shelf has three spots (LEFT, MIDDLE, RIGHT); a team at most three robots."""
+COLOR_OPTIONS = {
+    "cs1_cap_color": ("CAP_BLACK", "CAP_GREY"),
+    "cs2_cap_color": ("CAP_BLACK", "CAP_GREY"),
+    "carrier_base_color": ("BASE_RED", "BASE_BLACK", "BASE_SILVER", "BASE_CLEAR"),
+}
+
+
+def _is_whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def _check_value(name: str, value: Any, default: Any) -> str:
     """Return what is wrong with `value` for an option whose default is `default`."""
     if isinstance(default, tuple):
-        if not (isinstance(value, tuple) and len(value) == 2 and all(map(_is_number, value))):
-            return f"expected [low, high], got {value!r}"
+        whole = all(_is_whole(bound) for bound in default)
+        kind = _is_whole if whole else _is_number
+        if not (isinstance(value, tuple) and len(value) == 2 and all(map(kind, value))):
+            what = "whole numbers" if whole else "numbers"
+            shown = list(value) if isinstance(value, tuple) else value
+            return f"expected [low, high] ({what}), got {shown!r}"
         if value[0] > value[1] or value[0] < 0:
             return f"expected 0 <= low <= high, got {list(value)}"
         return ""
     if isinstance(default, bool):
         return "" if isinstance(value, bool) else f"expected true or false, got {value!r}"
     if isinstance(default, int):
-        if not (isinstance(value, int) and not isinstance(value, bool)) or value < 0:
+        if not _is_whole(value) or value < 0:
             return f"expected a whole number >= 0, got {value!r}"
+        if name in AT_LEAST_ONE and value < 1:
+            return "must be at least 1"
+        if name in AT_MOST and value > AT_MOST[name]:
+            return f"must be at most {AT_MOST[name]}"
         return ""
     if isinstance(default, float):
         if not _is_number(value) or value < 0:
@@ -154,5 +179,9 @@ def _check_value(name: str, value: Any, default: Any) -> str:
             return "must be more than 0"
         return ""
     if isinstance(default, str):
-        return "" if isinstance(value, str) else f"expected a string, got {value!r}"
+        if not isinstance(value, str):
+            return f"expected a string, got {value!r}"
+        if name in COLOR_OPTIONS and value not in COLOR_OPTIONS[name]:
+            return f"expected one of {', '.join(COLOR_OPTIONS[name])}, got {value!r}"
+        return ""
     return ""

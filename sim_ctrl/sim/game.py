@@ -194,7 +194,8 @@ class Game:
 
     def _production_time_over(self) -> None:
         cyan, magenta = (self.scoreboard.game_state_points(team) for team in Team)
-        if cyan == magenta and not self.overtime:
+        # Overtime decides between two teams; a single-team game simply ends.
+        if cyan == magenta and not self.overtime and len(self.teams) == 2:
             # A tie at 900 s gives 300 s of overtime, whatever the score (§1.5).
             self.overtime = True
             self.log_event("overtime", points=[cyan, magenta])

@@ -22,7 +22,7 @@ import abc
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from sim_ctrl.jobs.model import Claim, Job, JobParams, JobState
+from sim_ctrl.store.records import Claim, Job, JobParams, JobState
 
 
 class JobStore(abc.ABC):

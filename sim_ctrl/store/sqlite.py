@@ -34,8 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from sim_ctrl.errors import BadStoreUrlError, StoreError
-from sim_ctrl.jobs.model import Claim, Failure, Job, JobParams, JobState
 from sim_ctrl.store.base import DuplicateJobError, JobStore
+from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState
 
 log = logging.getLogger(__name__)
 
