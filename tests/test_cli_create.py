@@ -71,20 +71,70 @@ def test_create_sim_job_debug_dry_run_prints_the_parameter_document(db: str) -> 
     assert job_names(db) == []
 
 
-def test_template_given_as_a_path(db: str, templates: Path) -> None:
+def test_template_given_as_a_path_in_the_templates_folder(db: str, templates: Path) -> None:
+    """A path is fine when its folder is the templates folder in use; the job
+    stores the file name, which run-sim-jobs finds in its --templates."""
     (templates / "team-extra.j2").write_text("{% set num_robots = 1 %}\n")
+    args = ["--db", db, "--templates", str(templates), "--team-cyan", "extra"]
     result = runner.invoke(
-        create_sim_job_app,
-        ["--db", db, "--team-cyan", "extra", "--template", str(templates / "game.yaml.j2"), "T"],
+        create_sim_job_app, [*args, "--template", str(templates / "game.yaml.j2"), "T"]
     )
     assert result.exit_code == 0, result.output
     assert job_names(db) == ["T:000001:extra"]
-    args = ["--db", db, "--team-cyan", "greedy", "--templates", str(default_templates_dir())]
-    mismatch = runner.invoke(
-        create_sim_job_app, [*args, "--template", str(templates / "game.yaml.j2"), "T"]
+    store = open_store(db)
+    try:
+        job = store.get("T:000001:extra")
+    finally:
+        store.close()
+    assert job is not None and job.template == "game.yaml.j2"
+    shipped = default_templates_dir() / "game.yaml.j2"
+    default = runner.invoke(
+        create_sim_job_app, ["--db", db, "--team-cyan", "greedy", "--template", str(shipped), "T"]
     )
-    assert mismatch.exit_code == 2
-    assert "not in the templates folder" in mismatch.output
+    assert default.exit_code == 0, default.output
+    assert job_names(db) == ["T:000001:extra", "T:000002:greedy"]
+
+
+@pytest.mark.parametrize("app", [create_sim_job_app, create_tournament_app])
+@pytest.mark.parametrize("with_templates", [False, True], ids=["default-folder", "other-folder"])
+def test_a_template_path_outside_the_templates_folder_is_refused(
+    tmp_path: Path, templates: Path, app: object, with_templates: bool
+) -> None:
+    """The job would store only the file name, and run-sim-jobs renders from its
+    own templates folder: refuse it up front, exit 2, store (and create) nothing."""
+    db = str(tmp_path / "store" / "jobs.sqlite")
+    elsewhere = tmp_path / "mine" / "game.yaml.j2"
+    elsewhere.parent.mkdir()
+    shutil.copy(templates / "game.yaml.j2", elsewhere)
+    args = ["--db", db, "--template", str(elsewhere)]
+    args += ["--templates", str(templates)] if with_templates else []
+    if app is create_sim_job_app:
+        args += ["--team-cyan", "greedy", "T"]
+    else:
+        args += ["--name", "T", "greedy", "idle"]
+    result = runner.invoke(app, args)  # type: ignore[arg-type]
+    assert result.exit_code == 2, result.output
+    folder = templates if with_templates else default_templates_dir()
+    command = "create-sim-job" if app is create_sim_job_app else "create-tournament"
+    assert result.stderr.startswith(
+        f"{command}: --template {elsewhere} is not in the templates folder {folder}"
+    )
+    assert (
+        f"put game.yaml.j2 in the templates folder or pass --templates {elsewhere.parent}"
+        in result.stderr
+    )
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "store").exists()
+
+
+def test_a_missing_template_file_is_a_clear_error(db: str, templates: Path) -> None:
+    args = ["--db", db, "--templates", str(templates), "--team-cyan", "greedy"]
+    result = runner.invoke(
+        create_sim_job_app, [*args, "--template", str(templates / "nope.yaml.j2"), "T"]
+    )
+    assert result.exit_code == 2
+    assert "no such file" in result.output
+    assert job_names(db) == []
 
 
 @pytest.mark.parametrize(

@@ -1,5 +1,5 @@
-"""print-results, print-job-info and cancel-jobs through typer's CliRunner, against a
-real SQLite store (and the Mongo store on mongomock) filled with real game reports."""
+"""print-results, print-job-info, cancel-jobs and requeue-jobs through typer's CliRunner,
+against a real SQLite store (and the Mongo store on mongomock) filled with real game reports."""
 
 from __future__ import annotations
 
@@ -482,6 +482,81 @@ def test_cancel_refuses_bad_input(cup: JobStore, db: str) -> None:
     assert other.exit_code == 2 and "unknown tournament 'Nope'" in other.stderr
 
 
+# ---- requeue-jobs -------------------------------------------------------------------
+def test_requeue_the_failed_jobs_of_a_tournament(cup: JobStore, db: str) -> None:
+    result = invoke(cli.requeue_jobs_app, "--tournament", T, "--failed", "--db", db)
+    assert result.exit_code == 0, result.output
+    assert result.output.splitlines() == [
+        "requeued Cup:000004:greedy-vs-crasher (was failed, 3/3 tries)",
+        "requeued 1 of 1 job(s) of tournament Cup",
+    ]
+    job = cup.get("Cup:000004:greedy-vs-crasher")
+    assert job is not None and job.status is JobState.PENDING and job.tries == 0
+    assert [(f.attempt, f.reason) for f in job.failures] == [
+        (1, "no pod"),
+        (2, "no pod"),
+        (3, "timeout"),
+        (0, "requeued: requeue-jobs (was failed)"),
+    ]
+    assert cup.counts(T)[JobState.FAILED] == 0
+    # Fresh tries: a runner claims it again (after the pending jobs before it by name).
+    claimed = cup.claim("w2", tournament=T, lease_seconds=60.0, retry_backoff_seconds=0.0)
+    assert claimed is not None and claimed.job.name == "Cup:000004:greedy-vs-crasher"
+    assert claimed.job.tries == 1
+    again = invoke(cli.requeue_jobs_app, "-t", T, "--failed", "--db", db)
+    assert again.exit_code == 2
+    assert "no failed jobs in tournament Cup; nothing requeued" in again.stderr
+
+
+def test_requeue_named_jobs_failed_or_completed(cup: JobStore, db: str) -> None:
+    """Named jobs may be completed (their report is dropped) or failed; with
+    --failed as well, each job is requeued once."""
+    completed, failed = "Cup:000001:greedy-vs-idle", "Cup:000004:greedy-vs-crasher"
+    assert cup.report(completed) is not None
+    result = invoke(cli.requeue_jobs_app, "-t", T, "--failed", completed, failed, "--db", db)
+    assert result.exit_code == 0, result.output
+    assert result.output.splitlines() == [
+        "requeued Cup:000001:greedy-vs-idle (was completed, 1/3 tries)",
+        "requeued Cup:000004:greedy-vs-crasher (was failed, 3/3 tries)",
+        "requeued 2 of 2 job(s) of tournament Cup",
+    ]
+    for name in (completed, failed):
+        job = cup.get(name)
+        assert job is not None and job.status is JobState.PENDING and job.tries == 0
+    assert cup.report(completed) is None
+    assert completed not in cup.reports(T)
+    assert cup.counts(T)[JobState.COMPLETED] == 3
+
+
+def test_requeue_refuses_bad_input_and_changes_nothing(cup: JobStore, db: str) -> None:
+    before = {job.name: (job.status, job.tries) for job in cup.list_jobs()}
+    cases = [
+        (["-t", T], "name the jobs to requeue, or pass --failed"),
+        (["-t", "Nope", "--failed"], "unknown tournament 'Nope'; tournaments: Cup, Other"),
+        (
+            ["-t", T, "Cup:000004:greedy-vs-crasher", "nope"],
+            "no such job(s): nope; nothing requeued",
+        ),
+        (
+            ["-t", "Other", "Cup:000004:greedy-vs-crasher"],
+            "not in tournament Other: Cup:000004:greedy-vs-crasher; nothing requeued",
+        ),
+        (
+            ["-t", T, "--failed", "Cup:000005:idle-vs-greedy", "Cup:000008:idle-vs-greedy"],
+            "not failed or completed: Cup:000005:idle-vs-greedy (running), "
+            "Cup:000008:idle-vs-greedy (pending); nothing requeued",
+        ),
+        (["-t", "Other", "--failed"], "no failed jobs in tournament Other; nothing requeued"),
+    ]
+    for args, message in cases:
+        result = invoke(cli.requeue_jobs_app, *args, "--db", db)
+        assert result.exit_code == 2, (args, result.output)
+        assert result.stderr == f"requeue-jobs: {message}\n", args
+    missing = invoke(cli.requeue_jobs_app, "--failed", "--db", db)
+    assert missing.exit_code == 2 and "--tournament" in missing.output
+    assert {job.name: (job.status, job.tries) for job in cup.list_jobs()} == before
+
+
 # ---- console scripts ---------------------------------------------------------------
 @pytest.mark.parametrize(
     ("main", "name"),
@@ -489,6 +564,7 @@ def test_cancel_refuses_bad_input(cup: JobStore, db: str) -> None:
         (cli.print_results_main, "print-results"),
         (cli.print_job_info_main, "print-job-info"),
         (cli.cancel_jobs_main, "cancel-jobs"),
+        (cli.requeue_jobs_main, "requeue-jobs"),
     ],
 )
 def test_console_scripts(
@@ -504,10 +580,17 @@ def test_console_scripts(
 def test_read_only_commands_do_not_create_a_store(tmp_path: Path) -> None:
     """print-results on a store that does not exist says so and leaves no file behind."""
     missing = tmp_path / "nothing-here" / "jobs.sqlite"
-    for command in (cli.print_results_app, cli.print_job_info_app, cli.cancel_jobs_app):
+    commands = (
+        cli.print_results_app,
+        cli.print_job_info_app,
+        cli.cancel_jobs_app,
+        cli.requeue_jobs_app,
+    )
+    for command in commands:
         args = ["--db", str(missing)]
         args += ["T:000001:A-vs-B"] if command is cli.print_job_info_app else []
         args += ["--tournament", "T"] if command is cli.cancel_jobs_app else []
+        args += ["--tournament", "T", "--failed"] if command is cli.requeue_jobs_app else []
         result = runner.invoke(command, args)
         assert result.exit_code == 2, result.output
         assert "no job store at" in result.output

@@ -286,6 +286,31 @@ def test_backends_that_do_not_exist_yet_are_a_clear_error(tmp_path: Path, db: st
     assert "not available yet" in result.output
 
 
+def test_a_db_with_no_store_there_is_an_error_and_creates_nothing(tmp_path: Path) -> None:
+    missing = tmp_path / "typo" / "jobs.sqlite"
+    for url in (str(missing), f"sqlite:///{missing}"):
+        result = cli.invoke(app, ["--db", url, "--no-progress"])
+        assert result.exit_code == 2, result.output
+        assert "run-sim-jobs: no job store at" in result.stderr
+        assert "Traceback" not in result.output
+    assert not missing.exists() and not missing.parent.exists()
+
+
+def test_an_unknown_tournament_is_an_error_that_lists_the_known_ones(
+    tmp_path: Path, db: str, store: JobStore
+) -> None:
+    templates = templates_copy(tmp_path, [])
+    renderer = TemplateRenderer(templates)
+    create_tournament(store, renderer, "Cup", ["greedy", "idle"], 1, seed=1)
+    create_sim_job(store, renderer, "Test", "greedy", "idle", seed=2)
+    args = ["--db", db, "--templates", str(templates), "--no-progress"]
+    result = cli.invoke(app, [*args, "--tournament", "Nope"])
+    assert result.exit_code == 2, result.output
+    assert "run-sim-jobs: unknown tournament 'Nope'; tournaments: Cup, Test" in result.stderr
+    assert all(job.tries == 0 for job in store.list_jobs())
+    assert store.counts()[JobState.PENDING] == 3
+
+
 # ---- progress -------------------------------------------------------------------------
 def update(last: JobOutcome | None = None) -> ProgressUpdate:
     return ProgressUpdate(

@@ -7,7 +7,8 @@ one function of `sim_ctrl.jobs.tournament`, print. Each command is its own
 console script (`create_sim_job_main`, ...) and the functions
 `create_sim_job`, `create_tournament`, `update_jobs` can be registered on
 the `sim-ctrl` app too. Exit codes: 0 done; 2 bad input (unknown team,
-template error, duplicate tournament, bad store URL: nothing was stored);
+template error or a --template outside the templates folder, duplicate
+tournament, bad store URL: nothing was stored);
 1 the store failed.
 """
 
@@ -22,7 +23,7 @@ from typing import Annotated
 import typer
 
 from sim_ctrl.cli.options import DbOption, TemplatesOption, resolve_db, resolve_templates
-from sim_ctrl.errors import PermanentError, SimCtrlError
+from sim_ctrl.errors import PermanentError, SimCtrlError, TemplateError
 from sim_ctrl.jobs import tournament as jobs
 from sim_ctrl.jobs.model import Job
 from sim_ctrl.jobs.render import NO_TEAM, PARAMETER_TEMPLATE, TemplateRenderer
@@ -38,8 +39,8 @@ TemplateFileOption = Annotated[
     typer.Option(
         "--template",
         help=(
-            "Parameter template: a file name in the templates folder, or a path "
-            "(its folder is then the templates folder)."
+            "Parameter template: a file name in the templates folder (--templates), "
+            "or a path to a file in that folder."
         ),
     ),
 ]
@@ -81,23 +82,24 @@ def create_sim_job(
     templates: TemplatesOption = None,
 ) -> None:
     """Create one game job and print its name (T:000001:A-vs-B)."""
-    with _errors("create-sim-job"), _store(db) as store:
-        renderer, name = _renderer(template, templates)
-        job = jobs.create_sim_job(
-            store,
-            renderer,
-            tournament,
-            team_cyan,
-            team_magenta,
-            seed=seed,
-            dry_run=dry_run,
-            template=name,
-        )
-        if debug:
-            _print_parameters([job])
-        typer.echo(job.name)
-        if dry_run:
-            typer.echo("dry run: nothing stored", err=True)
+    with _errors("create-sim-job"):
+        renderer, name = _renderer(template, templates)  # before the store: nothing created
+        with _store(db) as store:
+            job = jobs.create_sim_job(
+                store,
+                renderer,
+                tournament,
+                team_cyan,
+                team_magenta,
+                seed=seed,
+                dry_run=dry_run,
+                template=name,
+            )
+            if debug:
+                _print_parameters([job])
+            typer.echo(job.name)
+            if dry_run:
+                typer.echo("dry run: nothing stored", err=True)
 
 
 def create_tournament(
@@ -144,34 +146,35 @@ def create_tournament(
     teams face the same field and orders. Nothing is stored unless every game
     renders and validates.
     """
-    with _errors("create-tournament"), _store(db) as store:
-        renderer, template_name = _renderer(template, templates)
-        created = jobs.create_tournament(
-            store,
-            renderer,
-            name,
-            teams,
-            iterations,
-            shuffle=shuffle,
-            seed=seed,
-            dry_run=dry_run,
-            template=template_name,
-        )
-        if debug:
-            _print_parameters(created)
-        verb = "would create" if dry_run else "created"
-        typer.echo(
-            f"{verb} {len(created)} jobs in tournament {name}: "
-            f"{created[0].name} … {created[-1].name}"
-        )
-        if time_per_game is not None:
-            minutes = jobs.estimate_duration(len(created), time_per_game, num_concurrent_games)
-            typer.echo(
-                f"estimated duration: {_duration(minutes)} ({len(created)} games of "
-                f"{time_per_game:g} min, {num_concurrent_games} at a time)"
+    with _errors("create-tournament"):
+        renderer, template_name = _renderer(template, templates)  # before the store
+        with _store(db) as store:
+            created = jobs.create_tournament(
+                store,
+                renderer,
+                name,
+                teams,
+                iterations,
+                shuffle=shuffle,
+                seed=seed,
+                dry_run=dry_run,
+                template=template_name,
             )
-        if dry_run:
-            typer.echo("dry run: nothing stored", err=True)
+            if debug:
+                _print_parameters(created)
+            verb = "would create" if dry_run else "created"
+            typer.echo(
+                f"{verb} {len(created)} jobs in tournament {name}: "
+                f"{created[0].name} … {created[-1].name}"
+            )
+            if time_per_game is not None:
+                minutes = jobs.estimate_duration(len(created), time_per_game, num_concurrent_games)
+                typer.echo(
+                    f"estimated duration: {_duration(minutes)} ({len(created)} games of "
+                    f"{time_per_game:g} min, {num_concurrent_games} at a time)"
+                )
+            if dry_run:
+                typer.echo("dry run: nothing stored", err=True)
 
 
 def update_jobs(
@@ -266,18 +269,27 @@ def _store(db: str | None) -> Iterator[JobStore]:
 
 
 def _renderer(template: str, templates: Path | None) -> tuple[TemplateRenderer, str]:
-    """The renderer and the parameter template's name in its folder.
+    """The renderer and the parameter template's name in the templates folder.
 
-    A plain name is looked up in --templates (or the shipped folder); a path
-    names the folder itself, which must then agree with --templates.
+    A plain name is looked up in the templates folder in use (--templates or
+    the shipped folder). A path must lie in that folder: a job stores only the
+    file name, and run-sim-jobs renders the job's manifests from its own
+    --templates later, so a template from any other folder would check here
+    and fail at run time.
+
+    Raises:
+        TemplateError: the path is not in the templates folder in use.
+        typer.BadParameter: no such file, or no such templates folder.
     """
+    folder = resolve_templates(templates)
     path = Path(template)
     if path.parent == Path("."):
-        return TemplateRenderer(resolve_templates(templates)), path.name
-    folder = path.parent.resolve()
-    if templates is not None and templates.resolve() != folder:
-        raise typer.BadParameter(
-            f"{template} is not in the templates folder {templates}", param_hint="--template"
+        return TemplateRenderer(folder), path.name
+    if path.parent.resolve() != folder.resolve():
+        raise TemplateError(
+            f"--template {template} is not in the templates folder {folder} (jobs store only "
+            f"the file name and run-sim-jobs renders from its templates folder): put "
+            f"{path.name} in the templates folder or pass --templates {path.parent}"
         )
     if not path.is_file():
         raise typer.BadParameter(f"no such file: {template}", param_hint="--template")

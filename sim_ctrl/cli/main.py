@@ -2,7 +2,8 @@
 
 `play` plays one game in process; `refbox`, `agent`, `run-game` and `watch`
 run a game over TCP; `create-sim-job`, `create-tournament`, `update-jobs`,
-`run-sim-jobs`, `print-results`, `print-job-info` and `cancel-jobs` run
+`run-sim-jobs`, `print-results`, `print-job-info`, `cancel-jobs` and
+`requeue-jobs` run
 tournaments (each is also its own console script).
 """
 
@@ -22,7 +23,7 @@ from sim_ctrl.cli.agent import agent as agent_command
 from sim_ctrl.cli.create import create_sim_job, create_tournament, update_jobs
 from sim_ctrl.cli.options import parse_rules
 from sim_ctrl.cli.refbox import refbox as refbox_command
-from sim_ctrl.cli.results import cancel_jobs, print_job_info, print_results
+from sim_ctrl.cli.results import cancel_jobs, print_job_info, print_results, requeue_jobs
 from sim_ctrl.cli.run import run_sim_jobs
 from sim_ctrl.cli.rungame import run_game as run_game_command
 from sim_ctrl.cli.watch import watch as watch_command
@@ -108,6 +109,7 @@ app.command("run-sim-jobs")(run_sim_jobs)
 app.command("print-results")(print_results)
 app.command("print-job-info")(print_job_info)
 app.command("cancel-jobs")(cancel_jobs)
+app.command("requeue-jobs")(requeue_jobs)
 
 
 if __name__ == "__main__":  # pragma: no cover

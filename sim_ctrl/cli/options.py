@@ -65,7 +65,7 @@ BackendOption = Annotated[
     typer.Option(
         "--backend",
         envvar="SIM_CTRL_BACKEND",
-        help="local, docker or kubernetes [env SIM_CTRL_BACKEND].",
+        help="local (docker and kubernetes: not available yet) [env SIM_CTRL_BACKEND].",
     ),
 ]
 

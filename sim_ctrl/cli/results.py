@@ -1,16 +1,17 @@
-"""`print-results`, `print-job-info` and `cancel-jobs`: reading and pruning a tournament.
+"""`print-results`, `print-job-info`, `cancel-jobs` and `requeue-jobs`: reading and
+pruning a tournament.
 
 Thin commands (STYLE rule 7): each opens the store named by `--db`
 (`SIM_CTRL_DB`, default an SQLite file in the user's data directory), calls
 one library function (`sim_ctrl.results.standings.tournament_results`, the
-store's `get`/`report`, `cancel`) and prints plain-text tables
+store's `get`/`report`, `cancel`, `requeue`) and prints plain-text tables
 (`sim_ctrl.results.format`) or JSON (`--format json`). Each is its own
 console script (`print_results_main` ...).
 
 Exit codes: 0 printed (also when the tournament has failed or pending jobs:
 they are listed, never dropped); 1 the store failed (`StoreError`); 2 bad
 input: no such tournament, team or job (the message lists what exists), a
-bad store URL, or conflicting options.
+bad store URL, conflicting options, or nothing to requeue.
 """
 
 from __future__ import annotations
@@ -318,6 +319,67 @@ def cancel_jobs(
                 typer.echo(f"not pending, left as {job.status}: {name}")
 
 
+# ---- requeue-jobs --------------------------------------------------------------------
+REQUEUEABLE = (JobState.FAILED, JobState.COMPLETED)
+
+
+def requeue_jobs(
+    tournament: Annotated[
+        str, typer.Option("--tournament", "-t", help="Tournament of the jobs.", show_default=False)
+    ],
+    names: Annotated[
+        list[str] | None,
+        typer.Argument(
+            metavar="NAME",
+            help="Failed or completed jobs of the tournament to requeue (a completed "
+            "job's report is dropped).",
+            show_default=False,
+        ),
+    ] = None,
+    failed: Annotated[
+        bool, typer.Option("--failed", help="Requeue every failed job of the tournament.")
+    ] = False,
+    db: DbOption = None,
+) -> None:
+    """Send failed (or completed) jobs back to pending with fresh tries.
+
+    Earlier failures stay on record, with a note of the requeue. Nothing is
+    requeued unless every named job exists, belongs to the tournament and is
+    failed or completed.
+    """
+    command = "requeue-jobs"
+    if not names and not failed:
+        _usage_error(command, "name the jobs to requeue, or pass --failed")
+    with _store(db, command) as store:
+        tournament = _tournament(store, tournament, command, db)
+        selected: dict[str, Job] = {}
+        if failed:
+            selected.update((j.name, j) for j in store.list_jobs(tournament, [JobState.FAILED]))
+        named = {name: store.get(name) for name in dict.fromkeys(names or [])}
+        unknown = [n for n, j in named.items() if j is None]
+        if unknown:
+            _usage_error(command, f"no such job(s): {', '.join(unknown)}; nothing requeued")
+        foreign = [n for n, j in named.items() if j is not None and j.tournament != tournament]
+        if foreign:
+            _usage_error(
+                command, f"not in tournament {tournament}: {', '.join(foreign)}; nothing requeued"
+            )
+        stuck = [f"{n} ({j.status})" for n, j in named.items() if j and j.status not in REQUEUEABLE]
+        if stuck:
+            _usage_error(command, f"not failed or completed: {', '.join(stuck)}; nothing requeued")
+        selected.update((n, j) for n, j in named.items() if j is not None)
+        if not selected:
+            _usage_error(command, f"no failed jobs in tournament {tournament}; nothing requeued")
+        done = 0
+        for name, job in sorted(selected.items()):
+            if store.requeue(name, f"requeue-jobs (was {job.status})"):
+                done += 1
+                typer.echo(f"requeued {name} (was {job.status}, {job.tries}/{job.max_tries} tries)")
+            else:
+                typer.echo(f"could not requeue {name}: no longer failed or completed")
+        typer.echo(f"requeued {done} of {len(selected)} job(s) of tournament {tournament}")
+
+
 # ---- console scripts -----------------------------------------------------------------
 def _app(command: Callable[..., None], name: str) -> typer.Typer:
     app = typer.Typer(name=name, add_completion=False, pretty_exceptions_enable=False)
@@ -328,6 +390,7 @@ def _app(command: Callable[..., None], name: str) -> typer.Typer:
 print_results_app = _app(print_results, "print-results")
 print_job_info_app = _app(print_job_info, "print-job-info")
 cancel_jobs_app = _app(cancel_jobs, "cancel-jobs")
+requeue_jobs_app = _app(requeue_jobs, "requeue-jobs")
 
 
 def _run(app: typer.Typer, name: str) -> None:
@@ -348,3 +411,8 @@ def print_job_info_main() -> None:
 def cancel_jobs_main() -> None:
     """Console script `cancel-jobs`."""
     _run(cancel_jobs_app, "cancel-jobs")
+
+
+def requeue_jobs_main() -> None:
+    """Console script `requeue-jobs`."""
+    _run(requeue_jobs_app, "requeue-jobs")

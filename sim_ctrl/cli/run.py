@@ -3,9 +3,12 @@
 Parses the options, builds the renderer and the backend, calls
 `sim_ctrl.runner.controller.run_sim_jobs`, shows a progress line on stderr
 and exits with its code: 0 every claimed job completed, 1 some try failed
-(the jobs are requeued or failed; `print-job-info` says why), 130
-interrupted. SIGINT/SIGTERM once: no more claims, the running games finish;
-twice: the running games are aborted and requeued. Teardown always runs.
+(the jobs are requeued or failed; `print-job-info` says why) or the store
+failed, 2 bad input (a --db with no store there, an unknown --tournament,
+a bad option), 130 interrupted. SIGINT/SIGTERM once: no more claims, the
+running games finish; twice: the running games are aborted, and each
+aborted try counts as failed (the job is requeued while it has tries left,
+else failed; `requeue-jobs` sends failed jobs back). Teardown always runs.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from sim_ctrl.config import (
     RETRY_BACKOFF_SECONDS,
     default_logs_dir,
 )
-from sim_ctrl.errors import SimCtrlError
+from sim_ctrl.errors import PermanentError, SimCtrlError
 from sim_ctrl.runner import controller
 from sim_ctrl.runner.backends.base import Backend
 from sim_ctrl.runner.controller import (
@@ -48,6 +51,7 @@ from sim_ctrl.runner.progress import ProgressLine
 log = logging.getLogger(__name__)
 
 BACKENDS_LATER = ("docker", "kubernetes")
+EXIT_BAD_INPUT = 2
 
 
 def make_backend_factory(name: str, logs_dir: Path | None) -> BackendFactory:
@@ -177,9 +181,10 @@ def run_sim_jobs(
         level = shutdown.request(name)
         text = (
             f"run-sim-jobs: {name}: claiming no more jobs; the running games finish "
-            "(again to abort and requeue them)"
+            "(again to abort them)"
             if level == 1
-            else f"run-sim-jobs: {name}: aborting the running games; they are requeued"
+            else f"run-sim-jobs: {name}: aborting the running games; each aborted try "
+            "counts as failed (requeued while tries remain)"
         )
         if line is not None:
             line.message(text)
@@ -191,6 +196,9 @@ def run_sim_jobs(
         summary = controller.run_sim_jobs(
             resolve_db(db), renderer, factory, options, line, shutdown
         )
+    except PermanentError as error:  # no store at --db, an unknown --tournament
+        typer.echo(f"run-sim-jobs: {error}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT) from error
     except SimCtrlError as error:
         typer.echo(f"run-sim-jobs: {error}", err=True)
         raise typer.Exit(1) from error

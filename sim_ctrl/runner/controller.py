@@ -11,7 +11,9 @@ records of `runner.model`.
 
 Stopping (`Shutdown`): the first request stops claiming and lets running
 games finish; the second aborts them, recording "interrupted" as the
-reason of the try (the job is requeued), and tears them down.
+reason of the try, and tears them down. An aborted try counts as failed
+like any other: the job is requeued while it has tries left, else failed
+(`requeue-jobs` sends failed jobs back).
 
 Exit codes of `RunSummary.exit_code`: 0 every claimed job completed (or
 nothing to do), 1 some try failed, was lost or the store failed, 130 the
@@ -29,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from sim_ctrl.errors import StoreError
+from sim_ctrl.errors import PermanentError, StoreError
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.runner.backends.base import Backend
 from sim_ctrl.runner.job import (
@@ -81,6 +83,7 @@ __all__ = [
     "RunSummary",
     "Shutdown",
     "Timings",
+    "UnknownTournamentError",
     "collect_report",
     "default_worker_name",
     "game_namespace",
@@ -97,6 +100,16 @@ IDLE_POLL_SECONDS = 0.5
 run elsewhere (their lease may expire; then this runner takes them over)."""
 
 BackendFactory = Callable[[], Backend]
+
+
+class UnknownTournamentError(PermanentError):
+    """`RunOptions.tournament` names no tournament in the store; `known` lists those there."""
+
+    def __init__(self, tournament: str, known: list[str]) -> None:
+        listed = ", ".join(known) if known else "none"
+        super().__init__(f"unknown tournament {tournament!r}; tournaments: {listed}")
+        self.tournament = tournament
+        self.known = known
 
 
 # ---- many jobs -----------------------------------------------------------------------
@@ -195,12 +208,17 @@ def run_sim_jobs(
 
     Raises:
         StoreError: the store cannot be opened at all.
-        BadStoreUrlError: the URL names no store.
+        BadStoreUrlError: the URL names no store, or no SQLite file is there (a
+            runner never creates a store: an empty one has nothing to run).
+        UnknownTournamentError: `options.tournament` is not in the store.
     """
     shutdown = shutdown or Shutdown()
     run = _Run(options, on_progress)
-    first = open_store(store_url)  # fail here, in the caller's thread, if the store is unusable
+    # Fail here, in the caller's thread, if the store is unusable or the tournament unknown.
+    first = open_store(store_url, create=False)
     try:
+        if options.tournament is not None and not first.tournament_exists(options.tournament):
+            raise UnknownTournamentError(options.tournament, first.tournaments())
         run.report_progress(first)
     finally:
         first.close()
