@@ -10,6 +10,7 @@ own with a tiny in-test backend that only serves logs.
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -21,7 +22,7 @@ import pytest
 from sim_ctrl.agents import make_agent
 from sim_ctrl.config import default_templates_dir
 from sim_ctrl.errors import TemporaryError
-from sim_ctrl.jobs.model import Claim, JobState, TemplateParameter
+from sim_ctrl.jobs.model import Claim, Job, JobState, TemplateParameter
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job
 from sim_ctrl.runner.backends.base import (
@@ -40,6 +41,7 @@ from sim_ctrl.runner.controller import (
     collect_report,
     game_namespace,
     last_json_object,
+    render_game,
     run_job,
 )
 from sim_ctrl.sim.config import RulesConfig
@@ -57,12 +59,24 @@ class AdjustedRenderer:
     def __init__(self, adjust: Callable[[dict[str, Any]], None]):
         self.inner = TemplateRenderer(default_templates_dir())
         self.adjust = adjust
+        self.control_keys: list[str] = []
 
     def render_manifests(
-        self, param: TemplateParameter, *, namespace: str, job_name: str, game_seed: int
+        self,
+        param: TemplateParameter,
+        *,
+        namespace: str,
+        job_name: str,
+        game_seed: int,
+        control_key: str,
     ) -> list[dict[str, Any]]:
+        self.control_keys.append(control_key)
         objects = self.inner.render_manifests(
-            param, namespace=namespace, job_name=job_name, game_seed=game_seed
+            param,
+            namespace=namespace,
+            job_name=job_name,
+            game_seed=game_seed,
+            control_key=control_key,
         )
         for obj in objects:
             for container in (obj.get("spec") or {}).get("containers") or []:
@@ -77,6 +91,10 @@ def short_game(container: dict[str, Any]) -> None:
 
 def crashing_refbox(container: dict[str, Any]) -> None:
     container["args"] = ["--time-mode", "bogus"]  # rcll-refbox refuses it and exits 2
+
+
+def foreign_image(container: dict[str, Any]) -> None:
+    container["image"] = "example.org/not-a-local-image:1"  # the local backend cannot run it
 
 
 @pytest.fixture
@@ -233,6 +251,44 @@ def test_a_permanent_error_says_so_and_fails_the_job_at_once(store: JobStore) ->
     job = store.get(claim.job.name)
     assert job is not None and job.status is JobState.FAILED and job.tries == 1
     assert [f.reason for f in job.failures] == [outcome.reason]
+
+
+def test_a_backend_permanent_error_costs_one_try_and_requeues(store: JobStore) -> None:
+    # "no local command: use the docker backend" is about the runner, not the
+    # job: a misconfigured runner must not fail a whole tournament in seconds.
+    claim = claim_one(store)
+    outcome = run_job(store, claim, AdjustedRenderer(foreign_image), LocalBackend(), options())
+    assert outcome.result is Result.REQUEUED
+    assert outcome.reason.startswith("permanent error")
+    assert "no local command" in outcome.reason
+    assert "not-a-local-image" in outcome.reason
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.PENDING and job.tries == 1
+    assert [f.reason for f in job.failures] == [outcome.reason]
+    # The next tries are normal tries; after the last the job fails.
+    while (again := store.claim("test", lease_seconds=10.0, retry_backoff_seconds=0.0)) is not None:
+        last = run_job(store, again, AdjustedRenderer(foreign_image), LocalBackend(), options())
+    assert last.result is Result.FAILED
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.FAILED and job.tries > 1
+    assert len(job.failures) == job.tries
+
+
+def test_every_try_renders_the_game_with_a_fresh_controller_key() -> None:
+    renderer = AdjustedRenderer(lambda c: None)
+    params = renderer.inner.render_parameters("T", "greedy", "idle")
+    job = Job("T:000001:greedy-vs-idle", "T", "greedy", "idle", 5, params)
+    first, _ = render_game(renderer, job, "sim-a-1")
+    second, _ = render_game(renderer, job, "sim-a-2")
+    keys = [
+        next(o for o in objects if o["kind"] == "Secret")["stringData"]["control_key"]
+        for objects in (first, second)
+    ]
+    assert keys[0] != keys[1]
+    assert all(re.fullmatch(r"[0-9a-f]{32}", key) for key in keys)
+    # one key per try, the same for every entry of the game
+    entries = len(params.template_parameters)
+    assert renderer.control_keys == [keys[0]] * entries + [keys[1]] * entries
 
 
 def test_an_aborted_game_is_requeued_as_interrupted(store: JobStore) -> None:

@@ -7,6 +7,7 @@ stored"; the two colour orders of a pairing in one iteration share a seed.
 
 from __future__ import annotations
 
+import json
 import random
 import shutil
 from collections import Counter
@@ -211,6 +212,21 @@ def test_a_broken_template_stores_nothing(
     shutil.copy(default_templates_dir() / "agent-pod.yaml.j2", templates / "agent-pod.yaml.j2")
     jobs = create_tournament(store, TemplateRenderer(templates), "Cup", TEAMS, 1)
     assert jobs[0].name == "Cup:000001:greedy-vs-idle"
+
+
+def test_creation_checks_the_sim_pod_and_its_secret_with_a_dummy_controller_key(
+    store: JobStore, templates: Path
+) -> None:
+    # The key is drawn per try at run time: nothing about it is stored.
+    job = create_sim_job(store, TemplateRenderer(templates), "Cup", "greedy", "idle")
+    stored = json.dumps(job.params.to_doc())
+    assert "control_key" not in stored and "0" * 32 not in stored
+    # The check does render the Secret (with the dummy key) and validates it.
+    sim = templates / "sim-refbox.yaml.j2"
+    sim.write_text(sim.read_text().replace("stringData:", "stringdata:"))
+    with pytest.raises(TemplateError, match=r"Secret/rcll-sim-control .*stringdata"):
+        create_sim_job(store, TemplateRenderer(templates), "Cup", "greedy", "idle")
+    assert [j.name for j in store.list_jobs()] == [job.name]
 
 
 def test_dry_run_stores_nothing(store: JobStore, renderer: TemplateRenderer) -> None:

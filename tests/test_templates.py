@@ -8,6 +8,7 @@ a pinned Kubernetes version, in the tests."
 from __future__ import annotations
 
 import itertools
+import json
 import re
 import shutil
 from decimal import Decimal
@@ -30,6 +31,7 @@ REFERENCE_TEAMS = ["greedy", "idle", "pddl"]
 PAIRINGS = list(itertools.product(REFERENCE_TEAMS, [*REFERENCE_TEAMS, "none"]))
 NAMESPACE = "sim-t-000001-1"
 SEED = 4242
+CONTROL_KEY = "c0ffee" * 5 + "00"
 Obj = dict[str, Any]
 
 
@@ -53,7 +55,11 @@ def templates(tmp_path: Path) -> Path:
 def render(renderer: TemplateRenderer, cyan: str, magenta: str) -> tuple[JobParams, list[Obj]]:
     params = renderer.render_parameters("T", cyan, magenta)
     objects = renderer.render_game(
-        params, namespace=NAMESPACE, job_name=job_name_of(cyan, magenta), game_seed=SEED
+        params,
+        namespace=NAMESPACE,
+        job_name=job_name_of(cyan, magenta),
+        game_seed=SEED,
+        control_key=CONTROL_KEY,
     )
     return params, objects
 
@@ -71,11 +77,14 @@ def container(pod: Obj, name: str) -> Obj:
 
 
 def resolved_env(container_doc: Obj, objects: list[Obj]) -> dict[str, str]:
-    """The container's environment with configMapKeyRefs looked up."""
+    """The container's environment with configMapKeyRefs and secretKeyRefs looked up."""
     env = {}
     for item in container_doc.get("env", []):
         if "value" in item:
             env[item["name"]] = item["value"]
+        elif "secretKeyRef" in item["valueFrom"]:
+            ref = item["valueFrom"]["secretKeyRef"]
+            env[item["name"]] = find(objects, "Secret", ref["name"])["stringData"][ref["key"]]
         else:
             ref = item["valueFrom"]["configMapKeyRef"]
             env[item["name"]] = find(objects, "ConfigMap", ref["name"])["data"][ref["key"]]
@@ -123,7 +132,9 @@ def test_every_rendered_object_validates_strictly(
 
 
 @pytest.mark.parametrize(("cyan", "magenta"), PAIRINGS)
-def test_sim_pod_service_and_config(shipped: TemplateRenderer, cyan: str, magenta: str) -> None:
+def test_sim_pod_service_and_config(
+    shipped: TemplateRenderer, cyan: str, magenta: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     params, objects = render(shipped, cyan, magenta)
     service = find(objects, "Service", "refbox")
     assert [p["port"] for p in service["spec"]["ports"]] == [REFBOX_PORT]
@@ -164,6 +175,7 @@ def test_sim_pod_service_and_config(shipped: TemplateRenderer, cyan: str, magent
     assert settings.robots_magenta == (0 if single else 3)
     assert (settings.seed, settings.start, settings.time_mode) == (SEED, "manual", "lockstep")
     assert (settings.host, settings.port) == ("0.0.0.0", REFBOX_PORT)
+    assert settings.control_key == CONTROL_KEY
 
     config = find(objects, "ConfigMap", "rcll-sim-config")
     assert config["data"]["team_cyan"] == cyan
@@ -172,8 +184,68 @@ def test_sim_pod_service_and_config(shipped: TemplateRenderer, cyan: str, magent
 
     run_game = container(sim, "run-game")
     assert run_game["command"] == ["run-game"]
+    # run-game reads its key from the environment the template gives it.
+    run_game_env = resolved_env(run_game, objects)
+    assert run_game_env["RCLL_REFBOX_CONTROL_KEY"] == CONTROL_KEY
+    monkeypatch.setenv("RCLL_REFBOX_CONTROL_KEY", run_game_env["RCLL_REFBOX_CONTROL_KEY"])
     parsed = parse_cli(run_game_command, run_game["args"])
     assert (parsed["host"], parsed["port"]) == ("refbox", REFBOX_PORT)
+    assert parsed["key"] == CONTROL_KEY
+
+
+SECRET_REF = {"secretKeyRef": {"name": "rcll-sim-control", "key": "control_key"}}
+
+
+@pytest.mark.parametrize(("cyan", "magenta"), PAIRINGS)
+def test_only_the_sim_pod_gets_the_controller_key(
+    shipped: TemplateRenderer, cyan: str, magenta: str
+) -> None:
+    # Without the key a team's agent could say hello as the controller and
+    # start the game before the opponent connected.
+    _, objects = render(shipped, cyan, magenta)
+    secret = find(objects, "Secret", "rcll-sim-control")
+    assert secret["type"] == "Opaque"
+    assert secret["stringData"] == {"control_key": CONTROL_KEY}
+    assert "data" not in secret
+    sim = find(objects, "Pod", "rcll-sim")
+    for name in ("refbox", "run-game"):
+        env = {e["name"]: e for e in container(sim, name)["env"]}
+        assert env["RCLL_REFBOX_CONTROL_KEY"]["valueFrom"] == SECRET_REF
+    assert_no_team_pod_sees_the_key(objects)
+
+
+def assert_no_team_pod_sees_the_key(objects: list[Obj]) -> None:
+    team_pods = [o for o in objects if o["kind"] == "Pod" and o["metadata"]["name"] != "rcll-sim"]
+    assert team_pods
+    for pod in team_pods:
+        assert pod["metadata"]["labels"]["sim-ctrl/component"] == "team"
+        assert pod["spec"]["automountServiceAccountToken"] is False
+        text = json.dumps(pod)
+        for secret_word in ("rcll-sim-control", "control_key", "CONTROL_KEY", CONTROL_KEY):
+            assert secret_word not in text, f"{pod['metadata']['name']} sees {secret_word}"
+    # The sim pod is the only one that names the Secret at all.
+    referring = [o["metadata"]["name"] for o in objects if "rcll-sim-control" in json.dumps(o)]
+    assert referring == ["rcll-sim-control", "rcll-sim"]
+
+
+def test_the_sim_pod_does_not_render_without_a_controller_key(shipped: TemplateRenderer) -> None:
+    params = shipped.render_parameters("T", "greedy", "idle")
+    (sim_entry,) = [p for p in params.template_parameters if p.template == "sim-refbox"]
+    with pytest.raises(TemplateError, match=r"sim-refbox\.yaml\.j2:\d+: control_key is empty"):
+        shipped.render_manifests(sim_entry, namespace=NAMESPACE, job_name="T:1:a", game_seed=1)
+    # The creation-time check (no key given) renders with a dummy key.
+    objects = shipped.render_game(params, namespace=NAMESPACE, job_name="T:1:a", game_seed=1)
+    assert find(objects, "Secret", "rcll-sim-control")["stringData"]["control_key"] == "0" * 32
+
+
+def test_vars_may_not_set_the_controller_key(templates: Path) -> None:
+    game = templates / "game.yaml.j2"
+    game.write_text(
+        "metadata: {name: x}\n---\nparameters:\n- template: sim-refbox\n"
+        "  vars: {control_key: mine}\n  sufficient_containers: [run-game]\n"
+    )
+    with pytest.raises(TemplateError, match="control_key are set by the controller"):
+        TemplateRenderer(templates).render_parameters("T", "greedy", "none")
 
 
 @pytest.mark.parametrize(("cyan", "magenta"), PAIRINGS)
@@ -262,6 +334,7 @@ def test_robot_pods_keep_the_seed_limits(templates: Path) -> None:
     }
     env = resolved_env(container(find(objects, "Pod", "rcll-sim"), "refbox"), objects)
     assert env["RCLL_REFBOX_ROBOTS_CYAN"] == "2"
+    assert_no_team_pod_sees_the_key(objects)  # robot pods neither
 
 
 def test_robot_pod_command_from_the_fragment(templates: Path) -> None:

@@ -3,9 +3,14 @@
 Connects to the refbox as a controller, waits until every team's agent is
 connected (or `--start-timeout` passes), starts the game, waits for its end
 and prints the game report as the last line of stdout. Exit codes: 0 game
-played; 1 the refbox could not be reached or died before the game ended;
+played; 1 the refbox could not be reached, refused the controller key, died
+before the game ended, or the game did not end within `--game-timeout`;
 2 no agent of any team connected (nothing to play: an infrastructure
 failure, so the job is retried).
+
+The controller key (`--key`, or RCLL_REFBOX_CONTROL_KEY as the refbox reads
+it) is what keeps a team's agent from starting the game itself: the sim pod
+template gives both containers the same random key from a Secret.
 """
 
 from __future__ import annotations
@@ -32,7 +37,14 @@ def run_game(
     port: Annotated[int, typer.Option(envvar="RCLL_REFBOX_PORT", help="Refbox port.")] = (
         DEFAULT_PORT
     ),
-    key: Annotated[str, typer.Option(help="The refbox's controller key, if it has one.")] = "",
+    key: Annotated[
+        str,
+        typer.Option(
+            envvar="RCLL_REFBOX_CONTROL_KEY",
+            show_envvar=True,
+            help="The refbox's controller key, if it has one.",
+        ),
+    ] = "",
     connect_timeout: Annotated[
         float, typer.Option(help="Wall seconds to keep trying to reach the refbox.")
     ] = 60.0,
@@ -40,7 +52,7 @@ def run_game(
         float, typer.Option(help="Wall seconds to wait for the agents before starting.")
     ] = 60.0,
     game_timeout: Annotated[
-        float, typer.Option(help="Wall seconds the game may take once started.")
+        float, typer.Option(help="Wall seconds the game may take once started (exit 1 after).")
     ] = 3600.0,
 ) -> None:
     """Wait for the agents, start the game, print its report."""
@@ -65,15 +77,17 @@ def run_game(
             typer.echo(f"run-game: starting without {', '.join(status['missing'])}", err=True)
         connection.call("start_game")
         deadline = time.monotonic() + game_timeout
-        while time.monotonic() < deadline:
-            message = connection.receive()
+        while True:
+            try:
+                message = connection.receive(timeout=max(0.0, deadline - time.monotonic()))
+            except TimeoutError:
+                raise fail(EXIT_REFBOX, f"the game did not end within {game_timeout:g} s") from None
             if message is None:
                 raise fail(EXIT_REFBOX, "the refbox closed the connection before the game ended")
             if message.get("method") == "game_over":
                 sys.stdout.write(json.dumps(message["params"]["report"]) + "\n")
                 sys.stdout.flush()
                 return
-        raise fail(EXIT_REFBOX, f"the game did not end within {game_timeout:g} s")
     except (ConnectionError, ProtocolError) as error:
         raise fail(EXIT_REFBOX, f"lost the refbox: {error}") from error
     finally:

@@ -2,9 +2,11 @@
 `<template>.yaml.j2` into Kubernetes objects (DESIGN "Contracts → Templates").
 
 `TemplateRenderer.render_parameters` is what create-sim-job, create-tournament
-and update-jobs call (through `sim_ctrl.jobs.tournament`);
-`TemplateRenderer.render_game` is what the run-sim-jobs controller calls to
-turn a job's parameters into the objects a backend launches. Rendering uses
+and update-jobs call (through `sim_ctrl.jobs.tournament`), and
+`TemplateRenderer.render_game` is how they check, before storing a job, that
+all its manifests render and validate; the run-sim-jobs controller calls
+`TemplateRenderer.render_manifests` per entry (`sim_ctrl.runner.job.render_game`)
+to turn a job's parameters into the objects a backend launches. Rendering uses
 Jinja2 with StrictUndefined (a missing variable is an error naming the
 template and line, never an empty string); the output is parsed with
 `yaml.safe_load_all` and from then on treated as data (STYLE rule 9).
@@ -16,6 +18,14 @@ Besides the Jinja2 built-ins, templates get:
   becomes `T.000001.A-vs-B`; see `label_value`;
 - the global `fail(message)`: stop rendering with a TemplateError (a
   fragment that sets no num_robots, say).
+
+Manifest templates also get the run-time variables `namespace`, `job_name`,
+`game_seed` and `control_key`: the refbox's controller key for this try of
+the game (`secrets.token_hex(16)`, drawn by the controller per try; see
+`sim_ctrl.runner.job.render_game`). Only the sim pod may see it: the
+shipped sim-refbox.yaml.j2 puts it in the Secret `rcll-sim-control`, which
+the refbox and run-game containers read. Creation-time checks render with
+`CHECK_CONTROL_KEY`, a dummy.
 """
 
 from __future__ import annotations
@@ -60,7 +70,10 @@ _DNS_LABEL = re.compile(r"[a-z0-9]([-a-z0-9]*[a-z0-9])?")
 _DNS_1035_LABEL = re.compile(r"[a-z]([-a-z0-9]*[a-z0-9])?")
 _DNS_SUBDOMAIN = re.compile(r"[a-z0-9]([-a-z0-9]*[a-z0-9])?(\.[a-z0-9]([-a-z0-9]*[a-z0-9])?)*")
 _PARAMETER_KEYS = {"template", "vars", "sufficient_containers"}
-_RUN_TIME_VARS = ("namespace", "job_name", "game_seed")
+_RUN_TIME_VARS = ("namespace", "job_name", "game_seed", "control_key")
+CHECK_CONTROL_KEY = "0" * 32
+"""The dummy controller key of creation-time checks (`render_game` without a
+key): the shape of a real one (32 hex digits), never used by a refbox."""
 _SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 """yaml.safe_load's loader, in C when PyYAML has libyaml (ten times faster:
 a tournament parses thousands of documents)."""
@@ -198,10 +211,21 @@ class TemplateRenderer:
 
     # ---- manifest templates ----------------------------------------------------
     def render_manifests(
-        self, param: TemplateParameter, *, namespace: str, job_name: str, game_seed: int
+        self,
+        param: TemplateParameter,
+        *,
+        namespace: str,
+        job_name: str,
+        game_seed: int,
+        control_key: str = "",
     ) -> list[dict[str, Any]]:
         """Render `<param.template>.yaml.j2` with its vars plus namespace,
-        job_name and game_seed (those three win over vars of the same name).
+        job_name, game_seed and control_key (those win over vars of the same
+        name; vars may not set them, see `_parameters_from_docs`).
+
+        Args:
+            control_key: the refbox's controller key for this try; the
+                controller draws one per try, "" only in tests that do not care.
 
         Returns:
             The objects, one per non-empty YAML document.
@@ -216,6 +240,7 @@ class TemplateRenderer:
             "namespace": namespace,
             "job_name": job_name,
             "game_seed": game_seed,
+            "control_key": control_key,
         }
         text = self._render(filename, context)
         objects = []
@@ -263,11 +288,15 @@ class TemplateRenderer:
         namespace: str,
         job_name: str,
         game_seed: int,
+        control_key: str = CHECK_CONTROL_KEY,
         validate: bool = True,
     ) -> list[dict[str, Any]]:
         """All objects of one game: every parameter entry rendered, validated,
         and checked together (unique kind/name, the namespace given, the
         sufficient containers present in the entry's pods).
+
+        The creation-time check of create-sim-job, create-tournament and
+        update-jobs; `control_key` defaults to the dummy `CHECK_CONTROL_KEY`.
 
         Raises:
             TemplateError: as for `render_manifests` and `validate`, or when
@@ -278,7 +307,11 @@ class TemplateRenderer:
         for param in params.template_parameters:
             source = param.template + MANIFEST_SUFFIX
             rendered = self.render_manifests(
-                param, namespace=namespace, job_name=job_name, game_seed=game_seed
+                param,
+                namespace=namespace,
+                job_name=job_name,
+                game_seed=game_seed,
+                control_key=control_key,
             )
             if validate:
                 self.validate(rendered, source=source)

@@ -1,7 +1,8 @@
 """The client side of the refbox protocol, for Python agents.
 
 `Connection` is a blocking line-protocol connection (`hello`, `call`,
-`send`, `receive`). `run_agent` plays one game with any
+`send`, `receive`; `receive(timeout=...)` waits at most that long and raises
+`TimeoutError`, leaving the connection usable). `run_agent` plays one game with any
 `sim_ctrl.protocol.agent.Agent` over the wire: it collects notifications
 and responses until the referee's `step`, calls `agent.step`, sends the
 requests and answers `sync` — exactly the calls the simulator makes in
@@ -24,6 +25,8 @@ from sim_ctrl.protocol.wire import decode, encode
 log = logging.getLogger(__name__)
 
 STEP = "step"
+RECEIVE_BYTES = 65536
+"""Bytes asked of the socket per read."""
 
 
 class ProtocolError(Exception):
@@ -50,21 +53,75 @@ class Connection:
                 time.sleep(0.1)
         self._socket.settimeout(None)
         self._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self._reader = self._socket.makefile("rb")
+        # Received bytes not yet returned as lines; the first `_scanned` of
+        # them hold no newline. Our own buffer, not socket.makefile: after a
+        # timeout a makefile reader refuses to read on.
+        self._buffer = bytearray()
+        self._scanned = 0
+        self._closed_by_peer = False
         self._ids = itertools.count(1)
         self.backlog: list[dict[str, Any]] = []
 
     def send(self, message: dict[str, Any]) -> None:
         self._socket.sendall(encode(message))
 
-    def receive(self) -> dict[str, Any] | None:
-        """The next message (a backlog first); None when the refbox closed."""
+    def receive(self, timeout: float | None = None) -> dict[str, Any] | None:
+        """The next message (a backlog first); None when the refbox closed.
+
+        Args:
+            timeout: wall seconds to wait at most (None: no limit; 0: only
+                what has arrived already).
+
+        Raises:
+            TimeoutError: no whole message arrived within `timeout`. Nothing
+                is lost: a message that arrived in part is completed by the
+                next `receive`, and the connection stays usable.
+        """
         if self.backlog:
             return self.backlog.pop(0)
-        line = self._reader.readline()
+        line = self._readline(timeout)
         if not line:
             return None
         return decode(line.rstrip(b"\r\n"))
+
+    def _readline(self, timeout: float | None = None) -> bytes:
+        """The next line with its newline; at the end of the stream what is
+        left (b"" when nothing).
+
+        Raises:
+            TimeoutError: no whole line within `timeout` seconds (the bytes
+                received so far stay buffered).
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            end = self._buffer.find(b"\n", self._scanned)
+            if end >= 0:
+                line = bytes(self._buffer[: end + 1])
+                del self._buffer[: end + 1]
+                self._scanned = 0
+                return line
+            self._scanned = len(self._buffer)
+            if self._closed_by_peer:
+                line = bytes(self._buffer)
+                self._buffer.clear()
+                self._scanned = 0
+                return line
+            if deadline is None:
+                chunk = self._socket.recv(RECEIVE_BYTES)
+            else:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"no message from the refbox within {timeout:g} s")
+                self._socket.settimeout(remaining)
+                try:
+                    chunk = self._socket.recv(RECEIVE_BYTES)
+                except TimeoutError:
+                    continue  # the deadline check above raises
+                finally:
+                    self._socket.settimeout(None)
+            if not chunk:
+                self._closed_by_peer = True
+            self._buffer += chunk
 
     def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
         """Send a request and wait for its answer; other messages wait in `backlog`.
@@ -78,7 +135,7 @@ class Connection:
         held: list[dict[str, Any]] = []
         try:
             while True:
-                line = self._reader.readline()
+                line = self._readline()
                 if not line:
                     raise ConnectionError(f"refbox closed the connection during {method}")
                 message = decode(line.rstrip(b"\r\n"))
@@ -101,10 +158,7 @@ class Connection:
         return result
 
     def close(self) -> None:
-        try:
-            self._reader.close()
-        finally:
-            self._socket.close()
+        self._socket.close()
 
 
 @dataclass

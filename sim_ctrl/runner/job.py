@@ -1,11 +1,14 @@
 """One claimed job of run-sim-jobs: play its game on a backend and record the outcome.
 
 `run_job` renders each of the job's template parameters into Kubernetes
-objects (with `namespace`, `job_name` and `game_seed`), launches them all,
-waits until the union of the `sufficient_containers` has terminated
-(heartbeating the claim from a background thread), takes the game report
-from the last JSON line of the run-game container's output, validates it
-and completes the job; teardown always runs.
+objects (with `namespace`, `job_name`, `game_seed` and `control_key`, a
+fresh random refbox controller key per try: only the sim pod gets it, so no
+team's agent can connect to the refbox as its controller and start the game
+early), launches them all, waits until the union of the
+`sufficient_containers` has terminated (heartbeating the claim from a
+background thread), takes the game report from the last JSON line of the
+run-game container's output, validates it and completes the job; teardown
+always runs.
 
 Failure semantics (DESIGN "Failure semantics"): every failure of a try is
 recorded with `JobStore.fail(reason)`, so the job is requeued until its
@@ -13,14 +16,19 @@ tries are used up and then failed, with one reason per try. Infrastructure
 failures are: a container of the sim pod (a pod that holds a sufficient
 container) exiting non-zero, e.g. a crashed refbox, which fails the try at
 once; run-game exiting non-zero or printing no valid report; the game
-timeout; a backend error. A `PermanentError` (bad template, image without
-local command) fails the job at once, with "permanent error" in the
-reason: retrying cannot help (after the fix, create-sim-job plays the game
-again). A team
-agent that crashes is not a failure here: the game goes on and the report
-says so. If the claim is no longer ours (lease expired and another runner
-took the job), the game is dropped without touching the job. An abort
-(`Shutdown`, second request) records "interrupted" as the reason of the try.
+timeout; a backend error. A `TemplateError` or `UnknownTeamError` (the
+job's templates are missing or do not render) fails the job at once, with
+"permanent error" in the reason: the job can never render, so retrying
+cannot help (after the fix, create-sim-job plays the game again). Any other
+`PermanentError` (a backend's, e.g. an image without a local command: use
+the docker backend) describes the runner, not the job: its reason says
+"permanent error" too, but it counts as a normal try, so a misconfigured
+runner does not fail a whole tournament in seconds; another runner, or this
+one fixed, may still play the job. A team agent that crashes is not a
+failure here: the game goes on and the report says so. If the claim is no
+longer ours (lease expired and another runner took the job), the game is
+dropped without touching the job. An abort (`Shutdown`, second request)
+records "interrupted" as the reason of the try.
 
 Called by the worker threads of `runner.controller.run_sim_jobs` and by
 tests; `runner.controller` re-exports the public names.
@@ -32,11 +40,18 @@ import hashlib
 import json
 import logging
 import re
+import secrets
 import threading
 import time
 from typing import Any, Protocol
 
-from sim_ctrl.errors import PermanentError, StoreError, TemporaryError
+from sim_ctrl.errors import (
+    PermanentError,
+    StoreError,
+    TemplateError,
+    TemporaryError,
+    UnknownTeamError,
+)
 from sim_ctrl.jobs.model import Claim, Job, JobState, TemplateParameter
 from sim_ctrl.runner.backends.base import (
     Backend,
@@ -51,6 +66,8 @@ from sim_ctrl.sim.report import validate_report
 from sim_ctrl.store.base import JobStore
 
 __all__ = [
+    "CONTROL_KEY_BYTES",
+    "JOB_ERRORS",
     "LOG_TAIL_LINES",
     "NAMESPACE_MAX",
     "REASON_MAX_CHARS",
@@ -74,6 +91,11 @@ LOG_TAIL_LINES = 4
 """Lines of a failed container's output quoted in the failure reason."""
 REASON_MAX_CHARS = 1500
 """Longest failure reason stored (the logs hold the rest)."""
+CONTROL_KEY_BYTES = 16
+"""Random bytes of a game's refbox controller key (32 hex digits)."""
+JOB_ERRORS = (TemplateError, UnknownTeamError)
+"""The PermanentErrors that are the job's own (it can never render): they fail
+the job at once; any other PermanentError is the runner's and costs one try."""
 NAMESPACE_MAX = 63
 """DNS-1123 label length limit (Kubernetes namespaces)."""
 
@@ -82,7 +104,13 @@ class Renderer(Protocol):
     """What the controller needs of `sim_ctrl.jobs.render.TemplateRenderer`."""
 
     def render_manifests(
-        self, param: TemplateParameter, *, namespace: str, job_name: str, game_seed: int
+        self,
+        param: TemplateParameter,
+        *,
+        namespace: str,
+        job_name: str,
+        game_seed: int,
+        control_key: str,
     ) -> list[dict[str, Any]]: ...
 
 
@@ -110,20 +138,30 @@ def game_namespace(job_name: str, attempt: int) -> str:
 def render_game(renderer: Renderer, job: Job, namespace: str) -> tuple[list[Manifest], list[str]]:
     """All objects of the job's game and the union of its sufficient containers.
 
+    Every call draws a new controller key (`secrets.token_hex`), the
+    template variable `control_key` of every entry: each try of a game has
+    its own, so a key seen in one try is worthless in the next.
+
     Raises:
-        PermanentError: a template is missing or does not render (TemplateError).
+        TemplateError: a template is missing or does not render, or the job
+            has no manifests at all.
     """
+    control_key = secrets.token_hex(CONTROL_KEY_BYTES)
     objects: list[Manifest] = []
     sufficient: list[str] = []
     for param in job.params.template_parameters:
         objects.extend(
             renderer.render_manifests(
-                param, namespace=namespace, job_name=job.name, game_seed=job.seed
+                param,
+                namespace=namespace,
+                job_name=job.name,
+                game_seed=job.seed,
+                control_key=control_key,
             )
         )
         sufficient.extend(c for c in param.sufficient_containers if c not in sufficient)
     if not objects:
-        raise PermanentError(f"job {job.name} has no manifests to run: re-create it")
+        raise TemplateError(f"job {job.name} has no manifests to run: re-create it")
     return objects, sufficient
 
 
@@ -198,11 +236,13 @@ def run_job(
         outcome.interrupted = True
         _record_failure(store, claim, outcome, f"interrupted: the runner was stopped ({stop})")
     except Exception as error:
-        permanent = isinstance(error, PermanentError)
+        permanent = isinstance(error, JOB_ERRORS)
         if permanent:
             reason = (
                 f"permanent error (retrying cannot help; fix it and create the game again): {error}"
             )
+        elif isinstance(error, PermanentError):
+            reason = f"permanent error (of this runner; fix it, the job is retried): {error}"
         elif isinstance(error, TemporaryError):
             reason = str(error)
         else:
