@@ -20,6 +20,7 @@ import time
 from typing import Any
 
 import pytest
+import typer
 from refbox_helpers import (
     CYAN,
     MAGENTA,
@@ -29,10 +30,14 @@ from refbox_helpers import (
     running_refbox,
     wait_until,
 )
+from typer.testing import CliRunner, Result
 
 from sim_ctrl.agents import make_agent
+from sim_ctrl.cli import refbox as refbox_cli
 from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.vocabulary import AgentStatus, Team
 from sim_ctrl.refbox import server as refbox_server
+from sim_ctrl.refbox.settings import RefboxSettings
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import validate_report
@@ -469,12 +474,125 @@ def test_a_client_that_never_syncs_is_skipped_and_does_not_block_the_other_team(
         box.client(MAGENTA, autosync=True)
         report = finish(box)
     skipped = report["agents"]["CYAN"]["skipped_steps"]
-    # Every step it got was waited for, except the one after the game ended.
+    # Every step it got counts, except the one after the game ended...
     assert skipped == len(lazy.steps()) - 1
     assert skipped >= 8
     assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
-    assert box.wall_time < skipped * step_timeout + 2.0
+    # ...but only the first max_skipped_steps (3) were waited for.
+    assert box.wall_time < 3 * step_timeout + 2.0
+    assert_timed_out(report, "CYAN", since=0.0)
+    assert status(report, "MAGENTA") == "OK"
+
+
+def assert_timed_out(report: dict[str, Any], team: str, since: float) -> None:
+    """The team is TIMEOUT since game time `since`, with one agent_status event."""
+    record = report["agents"][team]
+    assert record["status"] == "TIMEOUT"
+    assert record["message"].startswith(f"unresponsive since {since:.1f} s"), record
+    (event,) = [e for e in events(report, "agent_status") if e["team"] == team]
+    assert (event["status"], event["message"]) == ("TIMEOUT", record["message"])
+    assert event["t"] >= since
+
+
+def test_a_hung_agent_in_a_full_length_game_costs_seconds_and_is_a_timeout() -> None:
+    step_timeout = 2.0  # the default: the runner's 300 s game timeout must hold
+    with running_refbox(step_timeout=step_timeout) as box:
+        hung = box.client(CYAN)  # says hello, reads, never syncs
+        box.agent("greedy", MAGENTA)
+        report = finish(box, timeout=60.0)
+        (summary,) = [agent.join() for agent in box.agents]
+    assert hung.steps()[-1] >= 900.0  # the whole game was played
+    assert box.wall_time < 30.0, box.wall_time
+    assert_timed_out(report, "CYAN", since=0.0)
+    assert report["agents"]["CYAN"]["skipped_steps"] == len(hung.steps()) - 1 > 900
+    assert summary.final_phase == "POST_GAME"
+    assert status(report, "MAGENTA") == "OK"
+    assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
+    cyan_points, magenta_points = report["total-points"]
+    assert magenta_points > 0 and cyan_points == 0
+
+
+def test_an_unresponsive_client_that_sends_again_is_waited_for_again() -> None:
+    step_timeout = 1.0
+    with running_refbox(step_timeout=step_timeout, max_skipped_steps=1) as box:
+        cyan = box.client(CYAN)
+        box.client(MAGENTA, autosync=True)
+        agents = box.server.game.agents  # filled in when the game starts
+        wait_until(
+            lambda: Team.CYAN in agents and agents[Team.CYAN].status is AgentStatus.TIMEOUT,
+            what="cyan to time out",
+        )
+        # Unresponsive: the game runs on at magenta's pace.
+        count = len(cyan.steps())
+        wait_until(lambda: len(cyan.steps()) > count + 5, timeout=step_timeout / 2)
+        cyan.send({"method": "search_path", "params": {"from": 1, "to": 2}, "id": "back"})
+        answer = cyan.response("back")
+        # Any message (even a bad one): from its next step on, the game waits for it again.
+        cyan.wait_for(lambda m: m.get("method") == "step", start=cyan.messages.index(answer))
+        count = len(cyan.steps())
+        time.sleep(step_timeout / 3)
+        assert len(cyan.steps()) == count, "the game moved on without cyan's sync"
+        cyan.start_autosync()
+        report = finish(box, timeout=30.0)
+    # Back in the game, but it did time out: the report keeps TIMEOUT.
+    assert_timed_out(report, "CYAN", since=0.0)
+    assert report["agents"]["CYAN"]["skipped_steps"] >= 6
+    assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
+
+
+def test_a_team_can_join_a_lockstep_game_in_which_nobody_is_waited_for(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    with running_refbox(team_magenta="", start="manual") as box:
+        engine = box.server.game.engine
+        run_instant = engine.run_instant
+
+        def busy_instant() -> bool:
+            time.sleep(0.002)  # simulator work that awaits nobody: ~3 s for the game
+            return run_instant()
+
+        monkeypatch.setattr(engine, "run_instant", busy_instant)
+        controller = box.client()
+        controller.hello(role="controller")
+        late = box.client()  # connected before the start, says hello during the game
+        controller.result("start_game")
+        controller.wait_for(
+            lambda m: m.get("method") == "game_state" and m["params"]["game_time"] >= 5.0
+        )
+        hello_at = len(late.messages)
+        late.hello(**CYAN)
+        joined = late.wait_for(lambda m: m.get("method") == "game_state", start=hello_at)
+        assert joined["params"]["phase"] == "PRODUCTION"
+        late.start_autosync()
+        report = finish(box)
     assert status(report, "CYAN") == "OK"
+
+
+def test_connections_without_a_team_are_forgotten_when_they_close() -> None:
+    with running_refbox(rules=SHORT_GAME, start="manual") as box:
+        controller = box.client()
+        controller.hello(role="controller")
+        refused = box.client()
+        assert error_code(refused.call("hello", {**CYAN, "key": "kb"})) == msg.FORBIDDEN
+        silent = box.raw_socket()
+        cyan = box.client(CYAN, autosync=True)
+        gone = box.client(MAGENTA, autosync=True)
+        assert refused.wait_closed()
+        wait_until(lambda: len(box.server.clients) == 4, what="four connections")
+        silent.close()
+        controller.close()
+        gone.close()
+        # The team's clients stay, closed or not: the report counts their skipped steps.
+        wait_until(lambda: len(box.server.clients) == 2, what="only the team clients")
+        assert {c.team for c in box.server.clients} == {Team.CYAN, Team.MAGENTA}
+        starter = box.client()
+        starter.hello(role="controller")
+        starter.result("start_game")
+        cyan.next_step()
+        report = finish(box)
+    assert report["agents"]["CYAN"]["clients"] == report["agents"]["MAGENTA"]["clients"] == 1
+    assert status(report, "CYAN") == "OK"
+    assert status(report, "MAGENTA") == "MISSING"
 
 
 def test_a_connection_that_sends_nothing_does_not_hold_up_the_game() -> None:
@@ -555,8 +673,8 @@ def test_a_client_that_says_hello_and_then_nothing_is_skipped_each_step() -> Non
         report = finish(box)
     skipped = report["agents"]["CYAN"]["skipped_steps"]
     assert skipped >= 5
-    assert box.wall_time < skipped * step_timeout + 2.0
-    assert status(report, "CYAN") == "OK"
+    assert box.wall_time < 3 * step_timeout + 2.0
+    assert_timed_out(report, "CYAN", since=0.0)
     assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
 
 
@@ -660,3 +778,46 @@ def test_realtime_game_time_follows_the_wall_clock_times_the_scale() -> None:
     assert report["rules"]["extra"]["refbox"] == {"time_mode": "realtime", "time_scale": scale}
     # Never a step waited for: nobody synced and nothing was skipped.
     assert report["agents"]["CYAN"]["skipped_steps"] == 0
+
+
+# ---- the command ----------------------------------------------------------------------------
+def _refbox_cli(*args: str) -> Result:
+    app = typer.Typer()
+    app.command()(refbox_cli.refbox)
+    return CliRunner().invoke(app, list(args), env={"COLUMNS": "200"})
+
+
+def test_rcll_refbox_help_lists_every_setting() -> None:
+    result = _refbox_cli("--help")
+    assert result.exit_code == 0, result.output
+    for name in RefboxSettings.field_names():
+        flag = "--rule" if name == "rules" else "--" + name.replace("_", "-")
+        assert flag in result.output, flag
+
+
+def test_rcll_refbox_flags_reach_the_settings(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen: list[RefboxSettings] = []
+
+    class NoGame:
+        def __init__(self, settings: RefboxSettings):
+            seen.append(settings)
+
+        async def run(self) -> dict[str, Any]:
+            return {}
+
+    monkeypatch.setattr(refbox_cli, "RefboxServer", NoGame)
+    flags = {
+        "--control-key": "ck",
+        "--rate-limit": "10.5",
+        "--rate-burst": "20",
+        "--max-line-bytes": "1024",
+        "--max-skipped-steps": "5",
+    }
+    result = _refbox_cli("--team-cyan", "A", *(x for pair in flags.items() for x in pair))
+    assert result.exit_code == 0, result.output
+    (settings,) = seen
+    assert (settings.control_key, settings.rate_limit, settings.rate_burst) == ("ck", 10.5, 20.0)
+    assert (settings.max_line_bytes, settings.max_skipped_steps) == (1024, 5)
+    refused = _refbox_cli("--team-cyan", "A", "--max-skipped-steps", "0")
+    assert refused.exit_code == 2
+    assert "max_skipped_steps must be at least 1" in refused.output

@@ -39,10 +39,10 @@ def refbox(
         float | None, typer.Option(help="Realtime: game seconds per wall second.")
     ] = None,
     host: Annotated[
-        str | None, typer.Option(help="Address to listen on [env RCLL_REFBOX_HOST].")
+        str | None, typer.Option(help="Address to listen on (env RCLL_REFBOX_HOST).")
     ] = None,
     port: Annotated[
-        int | None, typer.Option(help="Port to listen on, 0 for any [env RCLL_REFBOX_PORT].")
+        int | None, typer.Option(help="Port to listen on, 0 for any (env RCLL_REFBOX_PORT).")
     ] = None,
     report: Annotated[Path | None, typer.Option(help="Write the JSON game report here.")] = None,
     start: Annotated[
@@ -54,6 +54,26 @@ def refbox(
     step_timeout: Annotated[
         float | None, typer.Option(help="Lockstep: wall seconds an agent may take per step.")
     ] = None,
+    max_skipped_steps: Annotated[
+        int | None,
+        typer.Option(
+            help="Lockstep: steps in a row an agent may skip before the game stops "
+            "waiting for it (until it sends again) and its team is TIMEOUT."
+        ),
+    ] = None,
+    max_line_bytes: Annotated[
+        int | None, typer.Option(help="Longest request line accepted, bytes.")
+    ] = None,
+    rate_limit: Annotated[
+        float | None, typer.Option(help="Requests per wall second a client may send on average.")
+    ] = None,
+    rate_burst: Annotated[
+        float | None, typer.Option(help="Requests a client may send at once (token bucket size).")
+    ] = None,
+    control_key: Annotated[
+        str | None,
+        typer.Option(help="Key a controller must give in hello (empty: any local controller)."),
+    ] = None,
     config: Annotated[
         Path | None, typer.Option(help="YAML file with settings (flags override it).")
     ] = None,
@@ -61,7 +81,12 @@ def refbox(
         list[str] | None, typer.Option(help="Rules override KEY=VALUE (repeatable).")
     ] = None,
 ) -> None:
-    """Run one game as a referee box that agents drive over TCP."""
+    """Run one game as a referee box that agents drive over TCP.
+
+    Every option can also be set as an environment variable RCLL_REFBOX_<OPTION>
+    (e.g. RCLL_REFBOX_STEP_TIMEOUT) or in the --config file; flags win over the
+    environment, which wins over the file.
+    """
     flags: dict[str, Any] = {
         "team_cyan": team_cyan,
         "key_cyan": key_cyan,
@@ -78,6 +103,11 @@ def refbox(
         "start": start,
         "start_timeout": start_timeout,
         "step_timeout": step_timeout,
+        "max_skipped_steps": max_skipped_steps,
+        "max_line_bytes": max_line_bytes,
+        "rate_limit": rate_limit,
+        "rate_burst": rate_burst,
+        "control_key": control_key,
     }
     if config is not None and not config.is_file():
         raise typer.BadParameter(f"no such file: {config}", param_hint="--config")

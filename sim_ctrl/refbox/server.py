@@ -10,9 +10,16 @@ moves on only when every client that got a step answered `sync` (or the
 wall-clock step timeout passed: the step is skipped and counted). In
 realtime mode game time is `time_scale` x wall time.
 
-Nothing a client sends can stop the game: bad bytes, over-long lines and
-unknown methods get JSON-RPC errors, a client that floods is rate limited,
-one that stops reading is dropped.
+Nothing a client sends, or fails to send, can stop the game: bad bytes,
+over-long lines and unknown methods get JSON-RPC errors, a client that floods
+is rate limited, one that stops reading is dropped, and one that skips
+`max_skipped_steps` steps in a row is *unresponsive*: the game stops waiting
+for it (it still gets every notification and step, and each step it does not
+sync still counts in its `skipped_steps`) until it sends any message again.
+When every open client of a team is unresponsive, the team's agent record
+becomes TIMEOUT ("unresponsive since <game time>") and an `agent_status`
+event is logged. The status stays TIMEOUT if the team comes back: it did
+time out, and the report says so; its `skipped_steps` show how much.
 """
 
 from __future__ import annotations
@@ -61,6 +68,13 @@ class Client:
     awaiting_sync: bool = False
     synced: asyncio.Event = field(default_factory=asyncio.Event)
     skipped_steps: int = 0
+    missed: int = 0
+    """Steps waited for in vain in a row (a sync resets it; other messages do not)."""
+    missed_since: float = 0.0
+    """Game time of the first of the `missed` steps."""
+    unresponsive: bool = False
+    """Not waited for in lockstep: `missed` reached max_skipped_steps and the
+    client has sent nothing since."""
     tokens: float = 0.0
     deferred: list[dict[str, Any]] = field(default_factory=list)
     last_refill: float = 0.0
@@ -205,29 +219,75 @@ class RefboxServer:
     async def _run_lockstep(self) -> None:
         game = self.game
         while game.phase is not GamePhase.POST_GAME:
+            waited = False
             for _ in range(game.config.max_rounds_per_instant):
-                awaited = self._flush(wait=True)
-                if not awaited:
+                due = self._flush(wait=True)
+                if not due:
                     break
-                await self._await_syncs(awaited)
+                waited = await self._await_syncs(due) or waited
                 self._apply_deferred()
                 game.engine.run_due()
+            if not waited:
+                # Nothing awaited at this instant, so nothing let the event loop run:
+                # let it accept late connections and read what clients sent.
+                await asyncio.sleep(0)
             if not game.engine.run_instant():
                 break
 
-    async def _await_syncs(self, clients: list[Client]) -> None:
-        waiting = [c for c in clients if not c.closed]
-        if not waiting:
-            return
-        try:
-            await asyncio.wait_for(
-                asyncio.gather(*(c.synced.wait() for c in waiting)), self.settings.step_timeout
+    async def _await_syncs(self, due: list[Client]) -> bool:
+        """Wait up to step_timeout for the due clients that are not unresponsive;
+        count a skipped step for each due client that did not sync. Return
+        whether anybody was waited for."""
+        waiting = [c for c in due if not c.closed and not c.unresponsive]
+        if waiting:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(
+                    asyncio.gather(*(c.synced.wait() for c in waiting)),
+                    self.settings.step_timeout,
+                )
+        for client in due:
+            if client.awaiting_sync and not client.closed:
+                client.awaiting_sync = False
+                client.skipped_steps += 1
+                if client in waiting:
+                    self._missed(client)
+        return bool(waiting)
+
+    def _missed(self, client: Client) -> None:
+        """A step was waited for in vain: after max_skipped_steps in a row (a sync
+        resets the count, other messages do not: a client back without syncing
+        is given one step), stop waiting for the client."""
+        if client.missed == 0:
+            client.missed_since = self.game.now
+        client.missed += 1
+        if client.missed >= self.settings.max_skipped_steps and not client.unresponsive:
+            client.unresponsive = True
+            log.warning(
+                "%s (%s) skipped %d steps in a row: not waiting for it until it sends again",
+                client.peer,
+                client.team,
+                client.missed,
             )
-        except TimeoutError:
-            for client in waiting:
-                if client.awaiting_sync:
-                    client.awaiting_sync = False
-                    client.skipped_steps += 1
+            self._check_timeout(client.team)
+
+    def _check_timeout(self, team: Team | None) -> None:
+        """Record the team as TIMEOUT once all its open clients are unresponsive."""
+        if team is None or self.game.phase is not GamePhase.PRODUCTION:
+            return
+        clients = [c for c in self.clients if c.team is team and not c.closed]
+        if not clients or not all(c.unresponsive for c in clients):
+            return
+        record = self.game.agents.get(team)
+        if record is not None and record.status is AgentStatus.OK:
+            since = max(c.missed_since for c in clients)
+            record.status = AgentStatus.TIMEOUT
+            record.message = (
+                f"unresponsive since {since:.1f} s: did not sync within the step timeout "
+                f"{self.settings.max_skipped_steps}x in a row"
+            )
+            self.game.log_event(
+                "agent_status", team=str(team), status=str(record.status), message=record.message
+            )
 
     def _apply_deferred(self) -> None:
         """Apply the step's game-changing requests: cyan's, then magenta's."""
@@ -273,8 +333,8 @@ class RefboxServer:
     # Messages out
     # ------------------------------------------------------------------
     def _flush(self, wait: bool) -> list[Client]:
-        """Send each team its news and a step; return the clients to wait for."""
-        awaited = []
+        """Send each team its news and a step; return the clients due to sync."""
+        due = []
         now = self.game.now
         for team in self.game.teams:
             messages = self.game.collect_messages(team)
@@ -290,9 +350,9 @@ class RefboxServer:
                 if wait and now >= client.sync_until:
                     client.awaiting_sync = True
                     client.synced.clear()
-                    awaited.append(client)
+                    due.append(client)
         self._tell_controllers()
-        return awaited
+        return due
 
     def _tell_controllers(self) -> None:
         """Controllers (run-game, sim-ctrl watch) follow the public game: the game
@@ -355,6 +415,9 @@ class RefboxServer:
                 if not data:
                     break
                 for item in lines.feed(data):
+                    if client.unresponsive:  # any message: it is waited for again
+                        client.unresponsive = False
+                        log.info("%s (%s) is back", client.peer, client.team)
                     if isinstance(item, WireError):
                         client.send(msg.error(item.request_id, item.code, item.message))
                         continue
@@ -367,6 +430,10 @@ class RefboxServer:
         finally:
             client.close()
             self._client_gone(client)
+            if client.team is None:
+                # A controller or a connection that never said hello: nothing to keep.
+                # Team clients stay, for the skipped_steps and clients of the report.
+                self.clients.remove(client)
 
     def _receive(self, client: Client, line: bytes) -> None:
         try:
@@ -535,6 +602,7 @@ class RefboxServer:
             client.send(msg.error(request_id, msg.INVALID_PARAMS, "until must be a game time"))
             return
         client.sync_until = float(until) if until is not None else -1.0
+        client.missed = 0
         client.awaiting_sync = False
         client.synced.set()
         if request_id is not None:
@@ -545,6 +613,7 @@ class RefboxServer:
         if team is None or self.game.phase is not GamePhase.PRODUCTION:
             return
         if any(c.team is team and not c.closed for c in self.clients):
+            self._check_timeout(team)  # those left may all be unresponsive
             return
         record = self.game.agents.get(team)
         if record is not None and record.status is AgentStatus.OK:

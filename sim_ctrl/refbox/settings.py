@@ -49,6 +49,12 @@ class RefboxSettings:
     """Wall seconds to wait for the agents before starting without them."""
     step_timeout: float = 2.0
     """Wall seconds an agent may take to sync one lockstep step before it is skipped."""
+    max_skipped_steps: int = 3
+    """Lockstep steps in a row a client may skip (no sync within step_timeout) before
+    the game stops waiting for it, until it sends any message again. It bounds what a
+    hung agent costs to max_skipped_steps x step_timeout wall seconds (then the game
+    runs at full speed without it) instead of step_timeout on each of ~1,350 steps;
+    a team whose clients are all unresponsive is recorded as TIMEOUT."""
     max_line_bytes: int = 64 * 1024
     """Longest request line accepted, bytes."""
     rate_limit: float = 2000.0
@@ -103,6 +109,8 @@ class RefboxSettings:
             raise ValueError("time_scale must be more than 0")
         if not self.team_cyan and not self.team_magenta:
             raise ValueError("at least one team name is needed (team_cyan or team_magenta)")
+        if self.max_skipped_steps < 1:
+            raise ValueError("max_skipped_steps must be at least 1")
         for name in ("robots_cyan", "robots_magenta"):
             if not 0 <= getattr(self, name) <= 3:
                 raise ValueError(f"{name} must be 0..3")
