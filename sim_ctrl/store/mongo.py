@@ -282,7 +282,7 @@ class MongoJobStore(JobStore):
                 at=now,
                 worker=worker,
             )
-            state = JobState.PENDING if doc["tries"] < doc["max_tries"] else JobState.FAILED
+            state = _failed_try_state(doc)
             # Guarded by the token: of several runners settling at once, one counts it.
             settled = self._jobs.update_one(
                 {
@@ -290,17 +290,7 @@ class MongoJobStore(JobStore):
                     "status": str(JobState.RUNNING),
                     "claim_token": doc["claim_token"],
                 },
-                {
-                    "$set": {
-                        "status": str(state),
-                        "last_failure_at": now,
-                        "claim_token": "",
-                        "claimed_by": worker if state is JobState.FAILED else "",
-                        "lease_expires": None,
-                        "updated_at": now,
-                    },
-                    "$push": {"failures": failure.to_doc()},
-                },
+                _failed_try_update(state, failure, worker, now),
             )
             if settled.matched_count:
                 log.warning("%s: %s; now %s", doc["name"], failure.reason, state)
@@ -424,22 +414,8 @@ class MongoJobStore(JobStore):
                 return None
             worker = doc.get("claimed_by", "")
             failure = Failure(doc["tries"], reason, now, worker)
-            retry = doc["tries"] < doc["max_tries"] and not permanent
-            state = JobState.PENDING if retry else JobState.FAILED
-            result = self._jobs.update_one(
-                guard,
-                {
-                    "$set": {
-                        "status": str(state),
-                        "last_failure_at": now,
-                        "claim_token": "",
-                        "claimed_by": worker if state is JobState.FAILED else "",
-                        "lease_expires": None,
-                        "updated_at": now,
-                    },
-                    "$push": {"failures": failure.to_doc()},
-                },
-            )
+            state = _failed_try_state(doc, permanent=permanent)
+            result = self._jobs.update_one(guard, _failed_try_update(state, failure, worker, now))
         if result.matched_count != 1:
             return None
         log.info("%s: try %d failed (%s); now %s", name, failure.attempt, reason, state)
@@ -496,3 +472,26 @@ class MongoJobStore(JobStore):
             self._reports.delete_one({"name": name, "token": before.get("claim_token", "")})
         log.info("%s: requeued (%s)", name, reason)
         return True
+
+
+def _failed_try_state(doc: dict[str, Any], *, permanent: bool = False) -> JobState:
+    """Pending again while tries remain (and the error is not permanent), else failed."""
+    retry = doc["tries"] < doc["max_tries"] and not permanent
+    return JobState.PENDING if retry else JobState.FAILED
+
+
+def _failed_try_update(
+    state: JobState, failure: Failure, worker: str, now: float
+) -> dict[str, Any]:
+    """The update that records a failed try of a running job."""
+    return {
+        "$set": {
+            "status": str(state),
+            "last_failure_at": now,
+            "claim_token": "",
+            "claimed_by": worker if state is JobState.FAILED else "",
+            "lease_expires": None,
+            "updated_at": now,
+        },
+        "$push": {"failures": failure.to_doc()},
+    }

@@ -382,20 +382,7 @@ class SqliteJobStore(JobStore):
                 at=now,
                 worker=worker,
             )
-            failures = [*json.loads(row["failures"]), failure.to_doc()]
-            state = JobState.PENDING if row["tries"] < row["max_tries"] else JobState.FAILED
-            conn.execute(
-                "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
-                "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
-                (
-                    str(state),
-                    _dumps(failures),
-                    now,
-                    worker if state is JobState.FAILED else "",
-                    now,
-                    row["name"],
-                ),
-            )
+            state = _record_failed_try(conn, row, row["name"], failure, now)
             log.warning("%s: %s; now %s", row["name"], failure.reason, state)
 
     def claim(
@@ -495,20 +482,7 @@ class SqliteJobStore(JobStore):
             if row is None:
                 return None
             failure = Failure(row["tries"], reason, now, row["claimed_by"])
-            retry = row["tries"] < row["max_tries"] and not permanent
-            state = JobState.PENDING if retry else JobState.FAILED
-            conn.execute(
-                "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
-                "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
-                (
-                    str(state),
-                    _dumps([*json.loads(row["failures"]), failure.to_doc()]),
-                    now,
-                    row["claimed_by"] if state is JobState.FAILED else "",
-                    now,
-                    name,
-                ),
-            )
+            state = _record_failed_try(conn, row, name, failure, now, permanent=permanent)
         log.info("%s: try %d failed (%s); now %s", name, failure.attempt, reason, state)
         return state
 
@@ -570,3 +544,32 @@ class SqliteJobStore(JobStore):
             conn.execute("DELETE FROM reports WHERE name = ?", (name,))
         log.info("%s: requeued (%s)", name, reason)
         return True
+
+
+def _record_failed_try(
+    conn: sqlite3.Connection,
+    row: sqlite3.Row,
+    name: str,
+    failure: Failure,
+    now: float,
+    *,
+    permanent: bool = False,
+) -> JobState:
+    """Append `failure` and send the running job back to pending, or to failed
+    once its tries are used up (or at once when `permanent`). `row` holds the
+    job's tries, max_tries, claimed_by and failures. Returns the new state."""
+    retry = row["tries"] < row["max_tries"] and not permanent
+    state = JobState.PENDING if retry else JobState.FAILED
+    conn.execute(
+        "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
+        "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
+        (
+            str(state),
+            _dumps([*json.loads(row["failures"]), failure.to_doc()]),
+            now,
+            row["claimed_by"] if state is JobState.FAILED else "",
+            now,
+            name,
+        ),
+    )
+    return state
