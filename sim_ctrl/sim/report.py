@@ -17,6 +17,7 @@ from importlib import resources
 from typing import TYPE_CHECKING, Any
 
 from sim_ctrl.protocol.vocabulary import MachineState, MachineType, Team
+from sim_ctrl.sim.scoring import reason_kind
 
 if TYPE_CHECKING:
     from sim_ctrl.sim.game import Game
@@ -137,7 +138,7 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
         by_reason: Counter[str] = Counter()
         for entry in report["points"]:
             if entry["team"] == team:
-                by_reason[_reason_kind(entry["reason"])] += entry["points"]
+                by_reason[reason_kind(entry["reason"])] += entry["points"]
         reasons = ", ".join(f"{kind} {points:+d}" for kind, points in sorted(by_reason.items()))
         lines.append(
             f"  {team}: agent {agent.get('agent', '?')} [{agent.get('status', '?')}], "
@@ -145,10 +146,3 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
             + (f"; {reasons}" if reasons else "")
         )
     return lines
-
-
-def _reason_kind(reason: str) -> str:
-    for marker in (" for order", " for complexity", " to ", " (", ":"):
-        if marker in reason:
-            reason = reason.split(marker, 1)[0]
-    return reason
