@@ -24,7 +24,6 @@ from sim_ctrl.protocol.vocabulary import (
     AgentStatus,
     GamePhase,
     GameState,
-    MachineType,
     Team,
     machine_names,
 )
@@ -437,9 +436,6 @@ class Game:
     # ------------------------------------------------------------------
     def machines_of(self, team: Team) -> list[Machine]:
         return [self.machines[name] for name in machine_names(team)]
-
-    def machine_type(self, name: str) -> MachineType:
-        return self.machines[name].type
 
     def report(self) -> dict[str, Any]:
         from sim_ctrl.sim.report import build_report
