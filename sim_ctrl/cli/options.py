@@ -9,6 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
+from sim_ctrl.config import ENV_BACKEND, ENV_DB, ENV_TEMPLATES
 from sim_ctrl.sim.config import RulesConfig
 
 
@@ -43,20 +44,21 @@ def parse_rules(settings: list[str]) -> ParsedRules:
 
 
 # ---- options shared by the tournament commands (STYLE rule 7) --------------
+# typer adds "[env var: X]" to the help of every option that has an envvar.
 def db_option_help() -> str:
-    return "Job store: sqlite:///path, a file path, or mongodb://host/db [env SIM_CTRL_DB]."
+    return "Job store: sqlite:///path, a file path, or mongodb://host/db."
 
 
 DbOption = Annotated[
     str | None,
-    typer.Option("--db", envvar="SIM_CTRL_DB", help=db_option_help(), show_default=False),
+    typer.Option("--db", envvar=ENV_DB, help=db_option_help(), show_default=False),
 ]
 TemplatesOption = Annotated[
     Path | None,
     typer.Option(
         "--templates",
-        envvar="SIM_CTRL_TEMPLATES",
-        help="Folder with game.yaml.j2 and team-*.j2 [env SIM_CTRL_TEMPLATES].",
+        envvar=ENV_TEMPLATES,
+        help="Folder with game.yaml.j2 and team-*.j2.",
         show_default=False,
     ),
 ]
@@ -64,8 +66,8 @@ BackendOption = Annotated[
     str,
     typer.Option(
         "--backend",
-        envvar="SIM_CTRL_BACKEND",
-        help="local (docker and kubernetes: not available yet) [env SIM_CTRL_BACKEND].",
+        envvar=ENV_BACKEND,
+        help="local (docker and kubernetes: not available yet).",
     ),
 ]
 

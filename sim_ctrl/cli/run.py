@@ -93,8 +93,8 @@ def run_sim_jobs(
         Path | None,
         typer.Option(
             envvar=ENV_LOGS,
-            help=f"Where --retain-logs keeps logs, one folder per game [env {ENV_LOGS}; "
-            "default: the user data folder].",
+            help="Where --retain-logs keeps logs, one folder per game "
+            "(default: the user data folder).",
             show_default=False,
         ),
     ] = None,
@@ -114,7 +114,7 @@ def run_sim_jobs(
             envvar="SIM_CTRL_LEASE_SECONDS",
             min=0.1,
             help="Wall seconds a claim lasts without a heartbeat; then another runner "
-            "may take the job [env SIM_CTRL_LEASE_SECONDS].",
+            "may take the job.",
         ),
     ] = LEASE_SECONDS,
     heartbeat_seconds: Annotated[
@@ -122,7 +122,7 @@ def run_sim_jobs(
         typer.Option(
             envvar="SIM_CTRL_HEARTBEAT_SECONDS",
             min=0.01,
-            help="Wall seconds between heartbeats [env SIM_CTRL_HEARTBEAT_SECONDS].",
+            help="Wall seconds between heartbeats.",
         ),
     ] = HEARTBEAT_SECONDS,
     retry_backoff_seconds: Annotated[
@@ -130,8 +130,7 @@ def run_sim_jobs(
         typer.Option(
             envvar="SIM_CTRL_RETRY_BACKOFF_SECONDS",
             min=0.0,
-            help="Wall seconds before a failed job is tried again "
-            "[env SIM_CTRL_RETRY_BACKOFF_SECONDS].",
+            help="Wall seconds before a failed job is tried again.",
         ),
     ] = RETRY_BACKOFF_SECONDS,
     worker: Annotated[
