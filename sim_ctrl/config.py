@@ -17,10 +17,15 @@ ENV_LOGS = "SIM_CTRL_LOGS"
 
 MAX_TRIES = 3
 """Attempts per job before it is `failed` (DESIGN: up to three tries)."""
-LEASE_SECONDS = 60.0
-"""Wall seconds a claim stays valid without a heartbeat; then any runner may reclaim."""
-HEARTBEAT_SECONDS = 15.0
-"""Wall seconds between heartbeats while a game runs (a quarter of the lease)."""
+LEASE_SECONDS = 15.0
+"""Wall seconds a claim stays valid without a heartbeat; then any runner may reclaim.
+A killed runner's game is played again after this plus the retry backoff (its
+processes end with it). Short, because the reclaim waits for it; not shorter,
+because a store that is busy for longer than it (another runner's long write, a
+slow disk) makes the running games lose their claims."""
+HEARTBEAT_SECONDS = 5.0
+"""Wall seconds between heartbeats while a game runs: a third of the lease, so two
+beats in a row may fail (a store hiccup) before the claim runs out."""
 RETRY_BACKOFF_SECONDS = 30.0
 """Wall seconds before a job whose last try failed is claimed again. The seed's
 runner waits 15 min for a cluster to settle; on one machine half a minute is
@@ -30,6 +35,10 @@ GAME_TIMEOUT_SECONDS = 300.0
 game takes about a second; a realtime game at scale 1 needs 20 minutes: raise it)."""
 TEARDOWN_TIMEOUT_SECONDS = 10.0
 """Wall seconds a backend waits for containers to stop before killing them."""
+WATCHDOG_POLL_SECONDS = 0.5
+"""Wall seconds between the checks of a local game's process that its runner lives
+(`sim_ctrl.lifeline`): the longest it outlives a killed runner when the
+parent-death signal missed it (a process started through a wrapper)."""
 KUBERNETES_VERSION = "1.37.0"
 """Kubernetes version rendered manifests are validated against (kubernetes-validate)."""
 REFBOX_PORT = 4444

@@ -34,6 +34,7 @@ from sim_ctrl.jobs.model import JobState
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
 from sim_ctrl.results.standings import standings
+from sim_ctrl.runner.backends.local import WORKDIR_PREFIX
 from sim_ctrl.runner.controller import JobOutcome, ProgressUpdate, Result, Shutdown
 from sim_ctrl.runner.progress import ProgressLine, format_duration
 from sim_ctrl.sim.report import validate_report
@@ -110,6 +111,11 @@ def wait_for(predicate, what: str):  # type: ignore[no-untyped-def]
             return value
         time.sleep(0.05)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+def work_folders(tmp_path: Path) -> list[Path]:
+    """The local backend's temporary work folders (runner_process sets TMPDIR)."""
+    return sorted(tmp_path.glob(f"{WORKDIR_PREFIX}*"))
 
 
 def runner_process(db: str, templates: Path, tmp_path: Path, *args: str) -> subprocess.Popen[str]:
@@ -205,20 +211,25 @@ def test_a_crashing_refbox_is_retried_and_failed_after_three_tries_with_the_reas
     assert store.report(job.name) is None
 
 
-def test_a_runner_killed_mid_game_is_taken_over_after_the_lease(
+def test_a_runner_killed_mid_game_leaves_nothing_and_is_taken_over_after_the_lease(
     tmp_path: Path, db: str, store: JobStore
 ) -> None:
     templates = templates_copy(tmp_path, [])
+    # The first try is a realtime game of 15 minutes: it can end only with its runner.
+    endless = templates_copy(tmp_path / "endless", ["--time-mode", "realtime"])
     job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "greedy", seed=4)
     lease = ["--lease-seconds", "2", "--heartbeat-seconds", "0.3", "--include-recently-failed"]
-    first = runner_process(db, templates, tmp_path, *lease, "--worker", "first")
+    first_try = "sim-t-000001-greedy-vs-greedy-1"
+    first = runner_process(db, endless, tmp_path, *lease, "--worker", "first")
     try:
-        wait_for(lambda: leftovers("sim-t-000001-greedy-vs-greedy-1"), "the first try's game")
-        time.sleep(1.0)  # the game is on
+        wait_for(lambda: len(leftovers(first_try)) >= 4, "the first try's game")
+        assert work_folders(tmp_path), "the game's work folder"
         running = store.get(job.name)
         assert running is not None and running.status is JobState.RUNNING
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=WAIT)
+        # The game's processes (refbox, run-game, the agents) end with their runner.
+        wait_for(lambda: not leftovers(first_try), "the killed runner's game to end")
 
         second = runner_process(db, templates, tmp_path, *lease, "--worker", "second")
         output, _ = second.communicate(timeout=WAIT)
@@ -227,6 +238,7 @@ def test_a_runner_killed_mid_game_is_taken_over_after_the_lease(
         kill_leftovers("sim-t-000001-greedy-vs-greedy-")
 
     assert second.returncode == 0, output
+    assert not work_folders(tmp_path), "the next runner removes the dead runner's work folder"
     done = store.get(job.name)
     assert done is not None and done.status is JobState.COMPLETED and done.tries == 2
     assert len(done.failures) == 1

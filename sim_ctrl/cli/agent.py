@@ -14,6 +14,7 @@ from typing import Annotated
 import typer
 
 from sim_ctrl.agents import AGENTS, make_agent
+from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import ProtocolError, run_agent
 from sim_ctrl.refbox.settings import DEFAULT_KEY, DEFAULT_PORT
 
@@ -39,6 +40,7 @@ def agent(
     ] = 30.0,
 ) -> None:
     """Play one game with a reference agent against a refbox over TCP."""
+    watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
     color = color.upper()
     if color not in ("CYAN", "MAGENTA"):
         raise typer.BadParameter("must be CYAN or MAGENTA", param_hint="--color")

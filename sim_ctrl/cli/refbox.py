@@ -18,6 +18,7 @@ from typing import Annotated, Any
 import typer
 
 from sim_ctrl.cli.options import parse_rules
+from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.refbox.server import RefboxServer
 from sim_ctrl.refbox.settings import RefboxSettings
 
@@ -87,6 +88,7 @@ def refbox(
     (e.g. RCLL_REFBOX_STEP_TIMEOUT) or in the --config file; flags win over the
     environment, which wins over the file.
     """
+    watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
     flags: dict[str, Any] = {
         "team_cyan": team_cyan,
         "key_cyan": key_cyan,

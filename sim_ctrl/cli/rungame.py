@@ -22,6 +22,7 @@ from typing import Annotated, Any
 
 import typer
 
+from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import Connection, ProtocolError
 from sim_ctrl.refbox.settings import DEFAULT_PORT
 
@@ -56,6 +57,7 @@ def run_game(
     ] = 3600.0,
 ) -> None:
     """Wait for the agents, start the game, print its report."""
+    watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
 
     def fail(code: int, text: str) -> typer.Exit:
         typer.echo(f"run-game: {text}", err=True)

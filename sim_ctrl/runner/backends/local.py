@@ -25,8 +25,12 @@ timeout, SIGKILLs what is left, closes the files and releases the address.
 Limits, each a clear error rather than a silent difference: initContainers
 and ports a Service remaps (port != targetPort) are refused; volumes and
 resource limits are ignored (logged). Processes carry `SIM_CTRL_NAMESPACE`
-in their environment so that an operator can find the processes of a
-runner that was killed with SIGKILL (they end with their game).
+in their environment (which game) and `SIM_CTRL_RUNNER` (which runner).
+
+A killed runner leaves nothing behind (`sim_ctrl.lifeline`): each process
+gets a parent-death signal, and rcll-refbox, run-game and rcll-agent also
+exit when the runner in `SIM_CTRL_RUNNER` is gone; each temporary workdir
+names its runner, and a new backend removes those of runners that are gone.
 
 Called by the controller (`sim_ctrl.runner.controller`) through the
 `Backend` interface.
@@ -52,6 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from sim_ctrl import lifeline
 from sim_ctrl.config import TEARDOWN_TIMEOUT_SECONDS
 from sim_ctrl.errors import PermanentError, TemporaryError
 from sim_ctrl.runner.backends.base import (
@@ -83,6 +88,8 @@ INHERITED_ENV = (
 no RCLL_REFBOX_* of the runner), as a container starts from its image's env."""
 NAMESPACE_ENV = "SIM_CTRL_NAMESPACE"
 """Set in every process: which game it belongs to."""
+WORKDIR_PREFIX = "sim-ctrl-"
+"""Temporary workdirs are `<TMPDIR>/sim-ctrl-<namespace>-<random>`."""
 POLL_SECONDS = 0.01
 """Wall seconds between checks whether a process ended (adds at most this to a game)."""
 LOCAL_HOSTS = ("0.0.0.0", "localhost", "127.0.0.1")
@@ -530,6 +537,7 @@ class LocalBackend(Backend):
         self.logs_dir = logs_dir
         self.teardown_timeout = teardown_timeout
         self.poll_seconds = poll_seconds
+        lifeline.sweep_workdirs(Path(tempfile.gettempdir()), WORKDIR_PREFIX)
 
     def launch(self, objects: list[Manifest], context: GameContext) -> LocalHandle:
         """Start one process per container.
@@ -613,7 +621,9 @@ class LocalBackend(Backend):
     # ---- helpers ---------------------------------------------------------------
     def _workdir(self, context: GameContext) -> Path:
         if self.logs_dir is None:
-            return Path(tempfile.mkdtemp(prefix=f"sim-ctrl-{context.namespace}-"))
+            workdir = Path(tempfile.mkdtemp(prefix=f"{WORKDIR_PREFIX}{context.namespace}-"))
+            lifeline.mark_workdir(workdir)
+            return workdir
         workdir = self.logs_dir / context.namespace
         again = 1
         while workdir.exists():  # a job requeued with fresh tries plays under the same namespace
@@ -629,12 +639,13 @@ class LocalBackend(Backend):
         try:
             popen = subprocess.Popen(
                 plan.argv,
-                env=plan.env,
+                env={**plan.env, **lifeline.child_environment()},
                 cwd=handle.workdir,
                 stdin=subprocess.DEVNULL,
                 stdout=log_file,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                preexec_fn=lifeline.parent_death_hook(),
             )
         except OSError as error:
             log_file.close()
