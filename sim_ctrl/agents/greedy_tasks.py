@@ -261,7 +261,7 @@ class GreedyTasks(TaskAgent):
             books.shelf_taken[cs] += 1
             yield Prepare(cs, {"operation": "RETRIEVE_CAP"}, timeout=60.0)
             yield Skill(robot, f'bring_product_to{{place="{cs}", side="input"}}')
-            books.retrieving[cs] = True
+            books.cap_carrier_put(cs)
             yield self._goto(robot, f"{cs}-O")
             yield WaitUntil(
                 lambda w: w.machine_state(cs) in ("READY-AT-OUTPUT", "BROKEN"),

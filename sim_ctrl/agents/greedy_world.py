@@ -321,6 +321,13 @@ class Books:
             if self.busy.get(machine) == job.key:
                 del self.busy[machine]
         self.version += 1
+        self._settle(machine)
+
+    def cap_carrier_put(self, cs: str) -> None:
+        """A shelf's cap carrier went into `cs` to have its cap retrieved."""
+        self.retrieving[cs] = True
+        self.version += 1
+        self._settle(cs)
 
     def piece_taken(self, job: Job, robot: str) -> None:
         machine = job.at
@@ -345,17 +352,29 @@ class Books:
                 self._broken(name)
             elif previous == "BROKEN":
                 self._recovered(name)
-            if state not in NOT_FINISHED and state != "BROKEN":
-                if self.using[name]:
-                    self.slide[name] = max(self.slide[name] - self.using[name], 0)
-                    self.using[name] = 0
-                if self.retrieving.get(name):
-                    self.retrieving[name] = False
-                    self.cap[name] = True
-            if state == "READY-AT-OUTPUT":
-                for job in self.jobs:
-                    if job.at == name:
-                        job.ready = True
+            self._settle(name)
+
+    def _settle(self, machine: str) -> None:
+        """Apply what a machine that is done with its work means for the books.
+
+        Called on every state change and right after a piece or a cap carrier
+        went in: with processing and transfer times of 0 the machine is done
+        (READY-AT-OUTPUT) in the same instant as the put, before the task that
+        put it learns of its success, so no later state change would tell.
+        """
+        state = self.states.get(machine)
+        if state is None or state in NOT_FINISHED or state == "BROKEN":
+            return
+        if self.using[machine]:
+            self.slide[machine] = max(self.slide[machine] - self.using[machine], 0)
+            self.using[machine] = 0
+        if self.retrieving.get(machine):
+            self.retrieving[machine] = False
+            self.cap[machine] = True
+        if state == "READY-AT-OUTPUT":
+            for job in self.jobs:
+                if job.at == machine:
+                    job.ready = True
 
     def _broken(self, machine: str) -> None:
         """A broken machine loses every piece in it, its cap and its slide (rules §3.8)."""
