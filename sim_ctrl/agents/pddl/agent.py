@@ -71,6 +71,7 @@ from sim_ctrl.agents.pddl.goals import (
     GoalSelection,
     Job,
     Pending,
+    order_estimates,
     order_seconds,
     order_value,
 )
@@ -118,6 +119,9 @@ REPLAN_DELAY = 5.0
 """Game seconds before replanning a failed goal that had no plan at once."""
 GOAL_COOLDOWN = 20.0
 """Game seconds a goal without a plan (or given up) is not chosen again."""
+SLOW_RINGS = 1.3
+"""A ring taking this many times `RING_SECONDS` (slow machines) allows one ring
+product at a time."""
 EXCLUSIVE_PROPERTIES = frozenset({"mps", "entry"})
 """Navgraph node properties of places that hold one robot at a time."""
 
@@ -178,6 +182,10 @@ class PddlAgent(GoalSelection, Dispatcher):
         self.prepared_by: dict[str, set[str]] = {}
         self.parking_robots: set[str] = set()
         self.max_ring_jobs = max(1, min(MAX_RING_JOBS, len(self.robot_names) - 1))
+        if order_estimates(config)[1] > SLOW_RINGS * RING_SECONDS:
+            # Slow ring stations: two long ring products would hold both cap
+            # stations' caps for most of the game and starve the C0 orders.
+            self.max_ring_jobs = 1
 
     # ---- knowledge base updating (seed §9.2) ------------------------------
     def _sync(self) -> None:

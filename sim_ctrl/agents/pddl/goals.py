@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 from sim_ctrl.agents.pddl.planner import Step
 from sim_ctrl.agents.pddl.problem import (
@@ -51,6 +52,7 @@ __all__ = [
     "GoalSelection",
     "Job",
     "Pending",
+    "order_estimates",
     "order_seconds",
     "order_value",
 ]
@@ -122,8 +124,47 @@ def order_value(world: World, order: Order, on_time: bool) -> int:
     return rings + pre_cap + 10 + (20 if on_time else 5)
 
 
-def order_seconds(order: Order) -> float:
-    return C0_SECONDS + RING_SECONDS * len(order.ring_colors)
+DEFAULT_PROCESSING = {"bs": 4.0, "cs": 20.0, "ds": 30.0, "rs": 50.0, "transfer": 1.0}
+"""Mean machine durations of the default rules, in the estimates above (game s)."""
+DEFAULT_SPEED = 0.6
+"""Robot speed of the default rules, in the estimates above (m per game s)."""
+
+
+def _mean(config: dict[str, Any], key: str, default: float) -> float:
+    value = config.get(key)
+    if isinstance(value, list | tuple) and len(value) == 2:
+        return (float(value[0]) + float(value[1])) / 2
+    return default
+
+
+def order_estimates(config: dict[str, Any] | None) -> tuple[float, float]:
+    """(C0 seconds, seconds per ring) under the rules in `config` (hello's config).
+
+    `C0_SECONDS` and `RING_SECONDS` hold for the default rules; the machine
+    durations in them are replaced by the configured means and the rest
+    (driving, handling, waiting) scales with the robot speed, so that the
+    agent neither starts orders it cannot finish when machines are slow nor
+    gives up on orders it could finish when they are fast.
+    """
+    config = config or {}
+    d = DEFAULT_PROCESSING
+    speed = float(config.get("robot_speed", DEFAULT_SPEED)) or DEFAULT_SPEED
+    travel = DEFAULT_SPEED / speed
+    transfer = float(config.get("output_transfer_time", d["transfer"]))
+    bs = _mean(config, "bs_dispense_time", d["bs"])
+    cs = _mean(config, "cs_processing_time", d["cs"])
+    ds = _mean(config, "ds_processing_time", d["ds"])
+    rs = _mean(config, "rs_processing_time", d["rs"])
+    c0_fixed = d["bs"] + d["cs"] + d["ds"] + 2 * d["transfer"]
+    c0 = (C0_SECONDS - c0_fixed) * travel + bs + cs + ds + 2 * transfer
+    ring = (RING_SECONDS - d["rs"] - d["transfer"]) * travel + rs + transfer
+    return c0, ring
+
+
+def order_seconds(order: Order, config: dict[str, Any] | None = None) -> float:
+    """Estimated seconds from taking `order` to its delivery (see `order_estimates`)."""
+    c0, ring = order_estimates(config)
+    return c0 + ring * len(order.ring_colors)
 
 
 class GoalSelection(TaskAgent):
@@ -265,7 +306,7 @@ class GoalSelection(TaskAgent):
                 continue
             if order.ring_colors and ring_jobs >= self.max_ring_jobs:
                 continue
-            done = world.time + order_seconds(order)
+            done = world.time + order_seconds(order, world.config)
             start, end = order.delivery_period_begin, order.delivery_period_end
             if max(done, start) > self._game_end() or start - done > HOLD_LIMIT:
                 continue
@@ -350,5 +391,6 @@ class GoalSelection(TaskAgent):
             if name == job.robot or self.owner.get(name) == job.robot
         ]
         rings = len(order.ring_colors) - max((d for d in done if d is not None), default=0)
-        finish = world.time + C0_SECONDS + RING_SECONDS * rings
+        c0, ring = order_estimates(world.config)
+        finish = world.time + c0 + ring * rings
         return max(finish, order.delivery_period_begin) <= self._game_end()
