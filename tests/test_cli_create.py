@@ -49,7 +49,7 @@ def job_names(db: str) -> list[str]:
 # ---- create-sim-job ---------------------------------------------------------------------
 def test_create_sim_job_prints_the_job_name(db: str) -> None:
     args = ["--db", db, "--team-cyan", "greedy", "--team-magenta", "pddl", "--seed", "3"]
-    result = runner.invoke(create_sim_job_app, [*args, "TestGame"])
+    result = runner.invoke(create_sim_job_app, [*args, "--new", "TestGame"])
     assert result.exit_code == 0, result.output
     assert result.stdout.splitlines() == ["TestGame:000001:greedy-vs-pddl"]
     assert job_names(db) == ["TestGame:000001:greedy-vs-pddl"]
@@ -60,7 +60,7 @@ def test_create_sim_job_prints_the_job_name(db: str) -> None:
 
 def test_create_sim_job_debug_dry_run_prints_the_parameter_document(db: str) -> None:
     args = ["--db", db, "--team-cyan", "greedy", "--team-magenta", "idle"]
-    result = runner.invoke(create_sim_job_app, [*args, "--debug", "--dry-run", "TestGame"])
+    result = runner.invoke(create_sim_job_app, [*args, "--debug", "--dry-run", "--new", "TestGame"])
     assert result.exit_code == 0, result.output
     *document, name = result.stdout.splitlines()
     assert name == "TestGame:000001:greedy-vs-idle"
@@ -77,7 +77,7 @@ def test_template_given_as_a_path_in_the_templates_folder(db: str, templates: Pa
     (templates / "team-extra.j2").write_text("{% set num_robots = 1 %}\n")
     args = ["--db", db, "--templates", str(templates), "--team-cyan", "extra"]
     result = runner.invoke(
-        create_sim_job_app, [*args, "--template", str(templates / "game.yaml.j2"), "T"]
+        create_sim_job_app, [*args, "--template", str(templates / "game.yaml.j2"), "--new", "T"]
     )
     assert result.exit_code == 0, result.output
     assert job_names(db) == ["T:000001:extra"]
@@ -109,7 +109,7 @@ def test_a_template_path_outside_the_templates_folder_is_refused(
     args = ["--db", db, "--template", str(elsewhere)]
     args += ["--templates", str(templates)] if with_templates else []
     if app is create_sim_job_app:
-        args += ["--team-cyan", "greedy", "T"]
+        args += ["--team-cyan", "greedy", "--new", "T"]
     else:
         args += ["--name", "T", "greedy", "idle"]
     result = runner.invoke(app, args)  # type: ignore[arg-type]
@@ -130,7 +130,7 @@ def test_a_template_path_outside_the_templates_folder_is_refused(
 def test_a_missing_template_file_is_a_clear_error(db: str, templates: Path) -> None:
     args = ["--db", db, "--templates", str(templates), "--team-cyan", "greedy"]
     result = runner.invoke(
-        create_sim_job_app, [*args, "--template", str(templates / "nope.yaml.j2"), "T"]
+        create_sim_job_app, [*args, "--template", str(templates / "nope.yaml.j2"), "--new", "T"]
     )
     assert result.exit_code == 2
     assert "no such file" in result.output
@@ -156,7 +156,7 @@ def test_bad_input_exits_2_and_stores_nothing(
 ) -> None:
     if fragment is not None:
         (templates / f"team-{team}.j2").write_text(fragment)
-    args = ["--db", db, "--templates", str(templates), "--team-cyan", team, "T"]
+    args = ["--db", db, "--templates", str(templates), "--team-cyan", team, "--new", "T"]
     result = runner.invoke(create_sim_job_app, args)
     assert result.exit_code == 2
     assert result.stderr.startswith("create-sim-job: ")
@@ -166,7 +166,9 @@ def test_bad_input_exits_2_and_stores_nothing(
 
 
 def test_a_bad_db_url_is_a_clear_error(tmp_path: Path) -> None:
-    result = runner.invoke(create_sim_job_app, ["--db", "ftp://x", "--team-cyan", "greedy", "T"])
+    result = runner.invoke(
+        create_sim_job_app, ["--db", "ftp://x", "--team-cyan", "greedy", "--new", "T"]
+    )
     assert result.exit_code == 2
     assert "create-sim-job: unsupported store URL 'ftp://x'" in result.stderr
     result = runner.invoke(
@@ -181,7 +183,8 @@ def test_an_unusable_store_exits_1(tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     result = runner.invoke(
-        create_sim_job_app, ["--db", str(blocker / "jobs.sqlite"), "--team-cyan", "greedy", "T"]
+        create_sim_job_app,
+        ["--db", str(blocker / "jobs.sqlite"), "--team-cyan", "greedy", "--new", "T"],
     )
     assert result.exit_code == 1
     assert result.stderr.startswith("create-sim-job: ")
@@ -189,7 +192,7 @@ def test_an_unusable_store_exits_1(tmp_path: Path) -> None:
 
 def test_db_from_the_environment(db: str, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("SIM_CTRL_DB", db)
-    result = runner.invoke(create_sim_job_app, ["--team-cyan", "greedy", "T"])
+    result = runner.invoke(create_sim_job_app, ["--team-cyan", "greedy", "--new", "T"])
     assert result.exit_code == 0, result.output
     assert job_names(db) == ["T:000001:greedy"]
 

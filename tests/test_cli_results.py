@@ -504,8 +504,8 @@ def test_requeue_the_failed_jobs_of_a_tournament(cup: JobStore, db: str) -> None
     assert claimed is not None and claimed.job.name == "Cup:000004:greedy-vs-crasher"
     assert claimed.job.tries == 1
     again = invoke(cli.requeue_jobs_app, "-t", T, "--failed", "--db", db)
-    assert again.exit_code == 2
-    assert "no failed jobs in tournament Cup; nothing requeued" in again.stderr
+    assert again.exit_code == 0, "nothing to do is not an error (as for cancel-jobs)"
+    assert "no failed jobs in tournament Cup: nothing to requeue" in again.output
 
 
 def test_requeue_named_jobs_failed_or_completed(cup: JobStore, db: str) -> None:
@@ -531,7 +531,7 @@ def test_requeue_named_jobs_failed_or_completed(cup: JobStore, db: str) -> None:
 def test_requeue_refuses_bad_input_and_changes_nothing(cup: JobStore, db: str) -> None:
     before = {job.name: (job.status, job.tries) for job in cup.list_jobs()}
     cases = [
-        (["-t", T], "name the jobs to requeue, or pass --failed"),
+        (["-t", T], "name the jobs to requeue, or pass --failed or --cancelled"),
         (["-t", "Nope", "--failed"], "unknown tournament 'Nope'; tournaments: Cup, Other"),
         (
             ["-t", T, "Cup:000004:greedy-vs-crasher", "nope"],
@@ -543,10 +543,9 @@ def test_requeue_refuses_bad_input_and_changes_nothing(cup: JobStore, db: str) -
         ),
         (
             ["-t", T, "--failed", "Cup:000005:idle-vs-greedy", "Cup:000008:idle-vs-greedy"],
-            "not failed or completed: Cup:000005:idle-vs-greedy (running), "
+            "not failed, cancelled or completed: Cup:000005:idle-vs-greedy (running), "
             "Cup:000008:idle-vs-greedy (pending); nothing requeued",
         ),
-        (["-t", "Other", "--failed"], "no failed jobs in tournament Other; nothing requeued"),
     ]
     for args, message in cases:
         result = invoke(cli.requeue_jobs_app, *args, "--db", db)

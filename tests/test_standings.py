@@ -21,6 +21,7 @@ from sim_ctrl.results.standings import (
     count_states,
     game_rows,
     invalid_reports,
+    ranks,
     report_problems,
     result_problem,
     standings,
@@ -197,6 +198,7 @@ def test_failed_and_pending_jobs_are_listed_never_dropped(league: Any) -> None:
     assert [g["job"] for g in doc["not_counted"]] == ["Cup:000008:A-vs-C", "Cup:000009:B-vs-C"]
     assert doc["counts"]["failed"] == 1
     assert doc["standings"][0] == {
+        "rank": 1,
         "team": "A",
         "games": 4,
         "wins": 2,
@@ -222,7 +224,24 @@ def test_a_team_with_no_counted_game_is_still_listed() -> None:
         2,
     )
     lines = fmt.standings_table(list(table.values()))
-    assert lines[1].split() == ["1", "A", "0", "0", "0", "0", "0", "0", "0", "-", "-", "2", "-"]
+    # No counted game: no rank (a tournament nobody has played ranks nobody).
+    assert lines[1].split() == ["-", "A", "0", "0", "0", "0", "0", "0", "0", "-", "-", "2", "-"]
+    assert lines[2].split()[0] == "-"
+
+
+def test_ranks_are_shared_by_equal_teams_and_missing_without_games() -> None:
+    j1, j2 = job(1, "A", "B"), job(2, "C", "D")
+    reports = {j1.name: report(j1, (10, 10)), j2.name: report(j2, (10, 10))}
+    jobs = [j1, j2, job(3, "E", "F", state=JobState.PENDING)]
+    lines = standings(jobs, reports)
+    assert [(line.team, rank) for line, rank in zip(lines, ranks(lines), strict=True)] == [
+        ("A", 1),
+        ("B", 1),
+        ("C", 1),
+        ("D", 1),
+        ("E", None),
+        ("F", None),
+    ]
 
 
 def test_agent_faults_are_counted_and_the_game_still_counts() -> None:

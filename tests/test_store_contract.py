@@ -475,7 +475,7 @@ def test_requeue_sends_a_completed_job_back_without_its_report(store: JobStore) 
     assert store.reports("T") == {"a": {"valid": True}}
 
 
-def test_requeue_takes_failed_jobs_but_not_others(store: JobStore) -> None:
+def test_requeue_takes_failed_and_cancelled_jobs_but_not_others(store: JobStore) -> None:
     store.add_jobs([make_job("a", max_tries=1), make_job("b"), make_job("c")])
     got = claim(store, T0)
     assert got is not None
@@ -486,7 +486,8 @@ def test_requeue_takes_failed_jobs_but_not_others(store: JobStore) -> None:
     claim(store, T0 + 2)  # a
     assert not store.requeue("a", "running")
     store.cancel(["c"])
-    assert not store.requeue("c", "cancelled")
+    assert store.requeue("c", "cancelled by mistake")  # a cancelled job can come back
+    assert stored(store, "c").status is JobState.PENDING
     assert not store.requeue("nope", "unknown")
 
 

@@ -14,6 +14,7 @@ from typing import Annotated
 import typer
 
 from sim_ctrl.agents import AGENTS, make_agent
+from sim_ctrl.cli.options import waiting_notice
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import ProtocolError, run_agent
 from sim_ctrl.refbox.settings import DEFAULT_KEY, DEFAULT_PORT
@@ -60,6 +61,7 @@ def agent(
             role=role,
             robot=robot,
             connect_timeout=connect_timeout,
+            on_wait=waiting_notice("rcll-agent", host, port, connect_timeout),
         )
     except ProtocolError as error:
         typer.echo(f"rcll-agent: the refbox refused us: {error.message}", err=True)

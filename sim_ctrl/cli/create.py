@@ -27,6 +27,7 @@ from sim_ctrl.errors import PermanentError, SimCtrlError, TemplateError
 from sim_ctrl.jobs import tournament as jobs
 from sim_ctrl.jobs.model import Job
 from sim_ctrl.jobs.render import NO_TEAM, PARAMETER_TEMPLATE, TemplateRenderer
+from sim_ctrl.jobs.tournament import JobInputError
 from sim_ctrl.store.base import JobStore, open_store
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,12 @@ def create_sim_job(
     ] = None,
     debug: DebugOption = False,
     dry_run: DryRunOption = False,
+    new: Annotated[
+        bool,
+        typer.Option(
+            "--new", help="Start TOURNAMENT if it does not exist (a typo is refused without it)."
+        ),
+    ] = False,
     db: DbOption = None,
     templates: TemplatesOption = None,
 ) -> None:
@@ -85,6 +92,12 @@ def create_sim_job(
     with _errors("create-sim-job"):
         renderer, name = _renderer(template, templates)  # before the store: nothing created
         with _store(db) as store:
+            if not new and not store.tournament_exists(tournament):
+                known = ", ".join(store.tournaments()) or "none yet"
+                raise JobInputError(
+                    f"no tournament {tournament!r} (tournaments: {known}); "
+                    "pass --new to start it, or fix the name"
+                )
             job = jobs.create_sim_job(
                 store,
                 renderer,

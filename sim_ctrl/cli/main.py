@@ -21,7 +21,7 @@ import typer
 from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.cli.agent import agent as agent_command
 from sim_ctrl.cli.create import create_sim_job, create_tournament, update_jobs
-from sim_ctrl.cli.options import parse_rules
+from sim_ctrl.cli.options import check_output_file, parse_rules, write_report_file
 from sim_ctrl.cli.refbox import refbox as refbox_command
 from sim_ctrl.cli.results import cancel_jobs, print_job_info, print_results, requeue_jobs
 from sim_ctrl.cli.run import run_sim_jobs
@@ -75,6 +75,7 @@ def play(
 ) -> None:
     """Play one game with in-process agents; print the score and a summary."""
     config = parse_rules(rule or []).config
+    check_output_file(report)
 
     def team(agent: str) -> TeamSetup | None:
         if agent == "none":
@@ -94,7 +95,10 @@ def play(
     for line in summary_lines(result):
         typer.echo(line)
     if report is not None:
-        report.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+        if not write_report_file(report, json.dumps(result, indent=1) + "\n", "play"):
+            json.dump(result, sys.stdout)  # the game is not lost: print the report
+            sys.stdout.write("\n")
+            raise typer.Exit(1)
         typer.echo(f"report written to {report}")
 
 

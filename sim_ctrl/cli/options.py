@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -70,6 +72,59 @@ BackendOption = Annotated[
         help="local (docker and kubernetes: not available yet).",
     ),
 ]
+
+
+def check_output_file(path: Path | None, option: str = "--report") -> None:
+    """Refuse, before any work, a file that cannot be written: its folder is
+    missing or is not writable, or the path is a folder ('-' means stdout).
+
+    Raises:
+        typer.BadParameter: saying which folder is missing or read-only.
+    """
+    if path is None or str(path) == "-":
+        return
+    folder = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise typer.BadParameter(f"{path} is a folder, not a file", param_hint=option)
+    if not folder.is_dir():
+        raise typer.BadParameter(
+            f"no folder {folder} to write {path.name} in: create it first", param_hint=option
+        )
+    if not os.access(folder, os.W_OK):
+        raise typer.BadParameter(f"cannot write in the folder {folder}", param_hint=option)
+
+
+def write_report_file(path: Path, text: str, command: str) -> bool:
+    """Write `text` to `path`; on failure say so in one line on stderr and return False."""
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as error:
+        typer.echo(f"{command}: cannot write the report to {path}: {error.strerror}", err=True)
+        return False
+    return True
+
+
+def yaml_error_line(path: Path | None, error: Exception) -> str:
+    """A YAML syntax error as one line: file, line, column and the problem."""
+    mark = getattr(error, "problem_mark", None)
+    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+    where = f"{path}" if path is not None else "YAML"
+    if mark is not None:
+        where += f":{mark.line + 1}:{mark.column + 1}"
+    return f"{where}: YAML syntax error: {problem}; fix the file"
+
+
+def waiting_notice(command: str, host: str, port: int, timeout: float) -> Callable[[OSError], None]:
+    """What a command that connects to a refbox prints (stderr) while none is there yet."""
+
+    def notice(error: OSError) -> None:
+        typer.echo(
+            f"{command}: waiting for a refbox at {host}:{port} (up to {timeout:g} s, "
+            f"--connect-timeout): {error.strerror or error}",
+            err=True,
+        )
+
+    return notice
 
 
 def resolve_db(value: str | None) -> str:

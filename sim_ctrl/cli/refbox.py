@@ -16,8 +16,14 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+import yaml
 
-from sim_ctrl.cli.options import parse_rules
+from sim_ctrl.cli.options import (
+    check_output_file,
+    parse_rules,
+    write_report_file,
+    yaml_error_line,
+)
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.refbox.server import RefboxServer
 from sim_ctrl.refbox.settings import RefboxSettings
@@ -115,12 +121,16 @@ def refbox(
         raise typer.BadParameter(f"no such file: {config}", param_hint="--config")
     try:
         settings = RefboxSettings.merged(config_file=config, flags=flags)
+        check_output_file(Path(settings.report) if settings.report else None)
         if rule:
             overrides = parse_rules(rule).overrides
             settings = dataclasses.replace(settings, rules={**settings.rules, **overrides})
         server = RefboxServer(settings)
     except ValueError as error:
         typer.echo(f"rcll-refbox: {error}", err=True)
+        raise typer.Exit(2) from error
+    except yaml.YAMLError as error:
+        typer.echo(f"rcll-refbox: {yaml_error_line(config, error)}", err=True)
         raise typer.Exit(2) from error
     try:
         result = asyncio.run(server.run())
@@ -130,10 +140,10 @@ def refbox(
         )
         raise typer.Exit(1) from error
     line = json.dumps(result, separators=(",", ":"))
-    if settings.report:
-        Path(settings.report).write_text(line + "\n", encoding="utf-8")
-    sys.stdout.write(line + "\n")
+    sys.stdout.write(line + "\n")  # first: the report is never lost to a failed write
     sys.stdout.flush()
+    if settings.report and not write_report_file(Path(settings.report), line + "\n", "rcll-refbox"):
+        raise typer.Exit(1)
 
 
 def main() -> None:

@@ -11,7 +11,8 @@ console script (`print_results_main` ...).
 Exit codes: 0 printed (also when the tournament has failed or pending jobs:
 they are listed, never dropped); 1 the store failed (`StoreError`); 2 bad
 input: no such tournament, team or job (the message lists what exists), a
-bad store URL, conflicting options, or nothing to requeue.
+bad store URL or conflicting options. Nothing to cancel or requeue is not
+an error (0).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from sim_ctrl.results import format as fmt
 from sim_ctrl.results.standings import Results, result_problem, summary, tournament_results
 from sim_ctrl.sim.report import summary_lines, validate_report
 from sim_ctrl.store.base import JobStore, open_store
+from sim_ctrl.store.records import REQUEUEABLE_STATES, UNREADABLE_REPORT
 
 log = logging.getLogger(__name__)
 
@@ -204,7 +206,8 @@ def print_job_info(
         report = store.report(name) if job.status is JobState.COMPLETED else None
     problem = _report_problem(job, report)
     if output is OutputFormat.JSON:
-        _dump({"job": job.to_doc(), "report": report, "report_problem": problem})
+        readable = report if report is None or UNREADABLE_REPORT not in report else None
+        _dump({"job": job.to_doc(), "report": readable, "report_problem": problem})
         return
     for line in job_info_text(job, report, problem, params=params):
         typer.echo(line)
@@ -262,6 +265,9 @@ def job_info_text(
             lines.append(f"  not counted: {problem}")
         if report is not None and problem is None:
             lines += [f"  {line}" for line in summary_lines(report)]
+            for colour, agent in sorted(report["agents"].items()):
+                if agent.get("status") not in ("OK", "NONE") and agent.get("message"):
+                    lines.append(f"  {colour} agent {agent['status']}: {agent['message']}")
     return lines
 
 
@@ -320,7 +326,7 @@ def cancel_jobs(
 
 
 # ---- requeue-jobs --------------------------------------------------------------------
-REQUEUEABLE = (JobState.FAILED, JobState.COMPLETED)
+REQUEUEABLE = REQUEUEABLE_STATES
 
 
 def requeue_jobs(
@@ -331,30 +337,34 @@ def requeue_jobs(
         list[str] | None,
         typer.Argument(
             metavar="NAME",
-            help="Failed or completed jobs of the tournament to requeue (a completed "
-            "job's report is dropped).",
+            help="Failed, cancelled or completed jobs of the tournament to requeue "
+            "(a completed job's report is dropped).",
             show_default=False,
         ),
     ] = None,
     failed: Annotated[
         bool, typer.Option("--failed", help="Requeue every failed job of the tournament.")
     ] = False,
+    cancelled: Annotated[
+        bool, typer.Option("--cancelled", help="Requeue every cancelled job of the tournament.")
+    ] = False,
     db: DbOption = None,
 ) -> None:
-    """Send failed (or completed) jobs back to pending with fresh tries.
+    """Send failed, cancelled (or completed) jobs back to pending with fresh tries.
 
     Earlier failures stay on record, with a note of the requeue. Nothing is
     requeued unless every named job exists, belongs to the tournament and is
-    failed or completed.
+    failed, cancelled or completed. Nothing to requeue is not an error (exit 0).
     """
     command = "requeue-jobs"
-    if not names and not failed:
-        _usage_error(command, "name the jobs to requeue, or pass --failed")
+    if not names and not failed and not cancelled:
+        _usage_error(command, "name the jobs to requeue, or pass --failed or --cancelled")
     with _store(db, command) as store:
         tournament = _tournament(store, tournament, command, db)
         selected: dict[str, Job] = {}
-        if failed:
-            selected.update((j.name, j) for j in store.list_jobs(tournament, [JobState.FAILED]))
+        wanted = [s for s, on in ((JobState.FAILED, failed), (JobState.CANCELLED, cancelled)) if on]
+        if wanted:
+            selected.update((j.name, j) for j in store.list_jobs(tournament, wanted))
         named = {name: store.get(name) for name in dict.fromkeys(names or [])}
         unknown = [n for n, j in named.items() if j is None]
         if unknown:
@@ -366,17 +376,22 @@ def requeue_jobs(
             )
         stuck = [f"{n} ({j.status})" for n, j in named.items() if j and j.status not in REQUEUEABLE]
         if stuck:
-            _usage_error(command, f"not failed or completed: {', '.join(stuck)}; nothing requeued")
+            _usage_error(
+                command,
+                f"not failed, cancelled or completed: {', '.join(stuck)}; nothing requeued",
+            )
         selected.update((n, j) for n, j in named.items() if j is not None)
         if not selected:
-            _usage_error(command, f"no failed jobs in tournament {tournament}; nothing requeued")
+            which = " or ".join(str(state) for state in wanted)
+            typer.echo(f"no {which} jobs in tournament {tournament}: nothing to requeue")
+            return
         done = 0
         for name, job in sorted(selected.items()):
             if store.requeue(name, f"requeue-jobs (was {job.status})"):
                 done += 1
                 typer.echo(f"requeued {name} (was {job.status}, {job.tries}/{job.max_tries} tries)")
             else:
-                typer.echo(f"could not requeue {name}: no longer failed or completed")
+                typer.echo(f"could not requeue {name}: no longer failed, cancelled or completed")
         typer.echo(f"requeued {done} of {len(selected)} job(s) of tournament {tournament}")
 
 

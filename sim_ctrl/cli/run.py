@@ -214,12 +214,12 @@ def run_sim_jobs(
 
 def summary_text(summary: RunSummary) -> str:
     """The closing line: what this run did."""
-    rate = summary.claimed / summary.wall_seconds * 3600 if summary.wall_seconds else 0.0
     text = (
         f"run-sim-jobs: {summary.completed} completed, {summary.requeued} requeued, "
         f"{summary.failed} failed, {summary.lost} lost in {summary.wall_seconds:.1f} s"
-        f" ({rate:.0f} games/h)"
     )
+    if summary.completed and summary.wall_seconds:  # no rate of nothing (an abort, no jobs)
+        text += f" ({summary.completed / summary.wall_seconds * 3600:.0f} games/h)"
     if summary.interrupted:
         text += "; interrupted"
     for error in summary.errors:

@@ -11,9 +11,13 @@ from typing import Annotated
 
 import typer
 
+from sim_ctrl.cli.options import waiting_notice
 from sim_ctrl.protocol.client import Connection, ProtocolError
 from sim_ctrl.refbox.settings import DEFAULT_PORT
 from sim_ctrl.sim.report import summary_lines
+
+WATCH_CONNECT_TIMEOUT = 15.0
+"""Wall seconds `watch` keeps trying to reach a refbox (one that is still starting)."""
 
 
 def watch(
@@ -28,10 +32,15 @@ def watch(
         bool, typer.Option(help="Send start_game (for a refbox started with --start manual).")
     ] = False,
     every: Annotated[float, typer.Option(help="Print the clock every N game seconds.")] = 10.0,
+    connect_timeout: Annotated[
+        float, typer.Option(min=0.0, help="Wall seconds to keep trying to reach the refbox.")
+    ] = WATCH_CONNECT_TIMEOUT,
 ) -> None:
     """Print the clock, the score and every point of a refbox game as it is played."""
     try:
-        connection = Connection(host, port, connect_timeout=10.0)
+        connection = Connection(
+            host, port, connect_timeout, waiting_notice("watch", host, port, connect_timeout)
+        )
     except OSError as error:
         typer.echo(f"watch: cannot reach the refbox at {host}:{port}: {error}", err=True)
         raise typer.Exit(1) from error

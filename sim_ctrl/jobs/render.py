@@ -329,6 +329,9 @@ class TemplateRenderer:
                         f"{source}: {key[0]}/{key[1]} must have metadata.namespace "
                         f"{{{{ namespace }}}} ({namespace!r}), not {meta.get('namespace')!r}"
                     )
+            problem = _reference_agent_problem(rendered, params.parameter_vars)
+            if problem:
+                raise TemplateError(f"{source}: {problem}")
             containers = _pod_containers(rendered)
             for wanted in param.sufficient_containers:
                 if wanted not in containers:
@@ -344,8 +347,7 @@ class TemplateRenderer:
         try:
             return self.env.get_template(name).render(dict(context))
         except jinja2.TemplateSyntaxError as error:
-            where = f"{error.filename or error.name or name}:{error.lineno}"
-            raise TemplateError(f"{where}: template syntax error: {error.message}") from error
+            raise TemplateError(_syntax_error_text(error, name)) from error
         except jinja2.TemplateNotFound as error:
             if error.name == name:
                 raise TemplateError(f"no template {name} in {self.templates_dir}") from error
@@ -514,6 +516,73 @@ def _pod_containers(objects: Iterable[Mapping[str, Any]]) -> set[str]:
         for container in (obj.get("spec") or {}).get("containers") or []:
             names |= {container.get("name", ""), f"{pod}/{container.get('name', '')}"}
     return names
+
+
+_TAG_EDGE = re.compile(r"\{[%{#]|[%}#]\}")
+
+
+def _syntax_error_text(error: jinja2.TemplateSyntaxError, name: str) -> str:
+    """A Jinja syntax error that points at the mistake: Jinja reports the line
+    where it noticed it, which after an unclosed tag (`{% set x = 1` without
+    `%}`) is a later one; then the tag's own line comes first, with both lines."""
+    filename = error.filename or error.name or name
+    lines = (error.source or "").splitlines()
+    noticed = error.lineno
+    text = f"template syntax error: {error.message}"
+    opener: re.Match[str] | None = None
+    for edge in _TAG_EDGE.finditer("\n".join(lines[:noticed])):
+        if not edge.group().startswith("{"):
+            opener = None
+        elif opener is None:
+            opener = edge
+        else:
+            break  # a tag opened inside an open tag: the first one was never closed
+    if opener is not None and lines:
+        opened = error.source.count("\n", 0, opener.start()) + 1 if error.source else noticed
+        if opened < noticed:
+            return (
+                f"{filename}:{opened}: template syntax error: the tag {opener.group()} opened "
+                f"here ({lines[opened - 1].strip()!r}) is not closed; Jinja noticed it at "
+                f"line {noticed}: {error.message}"
+            )
+    if 0 < noticed <= len(lines) and lines[noticed - 1].strip():
+        text += f" (line {noticed}: {lines[noticed - 1].strip()!r})"
+    return f"{filename}:{noticed}: {text}"
+
+
+REFERENCE_IMAGE_MARK = "sim-ctrl/"
+"""Images whose name contains this are the project's own: their `rcll-agent`
+knows exactly the reference agents (`sim_ctrl.agents.AGENTS`)."""
+
+
+def _reference_agent_problem(
+    objects: Iterable[Mapping[str, Any]], parameter_vars: Mapping[str, Any]
+) -> str:
+    """A container of a reference image that runs `rcll-agent NAME` with a NAME
+    the image does not have (a typo such as `agent: greedyy` in a team
+    fragment, which would otherwise leave the team MISSING in every game); "" if none."""
+    from sim_ctrl.agents import AGENTS  # the registry only: no agent is imported
+
+    for obj in objects:
+        if obj.get("kind") != "Pod":
+            continue
+        meta = obj.get("metadata") or {}
+        colour = str((meta.get("labels") or {}).get("sim-ctrl/team-color", ""))
+        team = parameter_vars.get(f"team_name_{colour}", "")
+        for container in (obj.get("spec") or {}).get("containers") or []:
+            if REFERENCE_IMAGE_MARK not in str(container.get("image", "")):
+                continue
+            words = [
+                str(w) for w in [*(container.get("command") or []), *(container.get("args") or [])]
+            ]
+            if len(words) < 2 or Path(words[0]).name != "rcll-agent" or words[1] in AGENTS:
+                continue
+            fragment = f" (set in {TEAM_PREFIX}{team}{TEAM_SUFFIX})" if team else ""
+            return (
+                f"Pod/{meta.get('name', '?')} runs rcll-agent {words[1]!r}{fragment}, which the "
+                f"reference image does not have; choose one of: {', '.join(sorted(AGENTS))}"
+            )
+    return ""
 
 
 def _name_problem(obj: Mapping[str, Any]) -> str:

@@ -15,6 +15,7 @@ import itertools
 import logging
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,15 +42,26 @@ class ProtocolError(Exception):
 class Connection:
     """A blocking connection to a refbox."""
 
-    def __init__(self, host: str, port: int, connect_timeout: float = 30.0):
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        connect_timeout: float = 30.0,
+        on_wait: Callable[[OSError], None] | None = None,
+    ):
+        """Connect, retrying for `connect_timeout` wall seconds; `on_wait` is
+        called once, with the error, when the first attempt fails (say that we wait)."""
         deadline = time.monotonic() + connect_timeout
         while True:
             try:
                 self._socket = socket.create_connection((host, port), timeout=5.0)
                 break
-            except OSError:
+            except OSError as error:
                 if time.monotonic() >= deadline:
                     raise
+                if on_wait is not None:
+                    on_wait(error)
+                    on_wait = None
                 time.sleep(0.1)
         self._socket.settimeout(None)
         self._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -181,6 +193,7 @@ def run_agent(
     role: str = "central",
     robot: str = "",
     connect_timeout: float = 30.0,
+    on_wait: Callable[[OSError], None] | None = None,
 ) -> RunSummary:
     """Play one game with `agent` against the refbox at host:port.
 
@@ -188,9 +201,10 @@ def run_agent(
 
     Raises:
         ProtocolError: hello was refused (wrong team, colour or key).
-        OSError: the refbox could not be reached within `connect_timeout`.
+        OSError: the refbox could not be reached within `connect_timeout`
+            (`on_wait` is called when the first attempt fails).
     """
-    connection = Connection(host, port, connect_timeout)
+    connection = Connection(host, port, connect_timeout, on_wait)
     summary = RunSummary()
     try:
         agent.setup(connection.hello(team, color, key, role, robot))

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
-from sim_ctrl.results.standings import GameRow, TeamStanding
+from sim_ctrl.results.standings import GameRow, TeamStanding, ranks
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ def standings_table(lines: Sequence[TeamStanding]) -> list[str]:
             s.not_counted,
             faults_text(s.faults),
         )
-        for rank, s in enumerate(lines, start=1)
+        for rank, s in zip(ranks(lines), lines, strict=True)
     ]
     return table(STANDINGS_HEADER, rows)
 

@@ -22,7 +22,8 @@ Scoring decisions (the issue leaves them to us):
   are counted in `TeamStanding.solo`; nothing is added to points against.
 - A team that plays both colours of one game (A-vs-A) gets both results.
 - Standings are sorted by wins, then points for (both descending), then
-  team name, so equal teams always print in the same order.
+  team name, so equal teams always print in the same order; equal teams
+  share a rank, and a team with no counted game yet has no rank and comes last.
 
 A report is counted only if it belongs to its job (same seed, same teams in
 the same colours) and the fields the standings read are well formed
@@ -40,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 from sim_ctrl.jobs.model import Job, JobState
 from sim_ctrl.sim.report import validate_report
+from sim_ctrl.store.records import UNREADABLE_REPORT
 
 if TYPE_CHECKING:
     from sim_ctrl.store.base import JobStore
@@ -197,7 +199,10 @@ class Results:
             "teams": self.teams,
             "requeued": [r.to_dict() for r in self.requeued],
             "counts": {str(state): n for state, n in self.counts.items()},
-            "standings": [s.to_dict() for s in self.standings],
+            "standings": [
+                {"rank": rank, **s.to_dict()}
+                for rank, s in zip(ranks(self.standings), self.standings, strict=True)
+            ],
             "games": [g.to_dict() for g in self.games],
             "not_counted": [
                 {"job": g.job, "state": str(g.state), "tries": g.tries, "reason": g.last_reason}
@@ -218,6 +223,8 @@ def result_problem(job: Job, report: Any) -> str | None:
     """
     if report is None:
         return NO_REPORT
+    if isinstance(report, Mapping) and UNREADABLE_REPORT in report:
+        return str(report[UNREADABLE_REPORT])
     if not isinstance(report, Mapping):
         return f"report is a {type(report).__name__}, not a JSON object"
     teams = report.get("teams")
@@ -357,7 +364,25 @@ def standings(
                 _add_game(line, report, index, solo=not (job.team_cyan and job.team_magenta))
             else:
                 line.not_counted += 1
-    return sorted(table.values(), key=lambda s: (-s.wins, -s.points_for, s.team))
+    return sorted(table.values(), key=lambda s: (not s.games, -s.wins, -s.points_for, s.team))
+
+
+def ranks(lines: Sequence[TeamStanding]) -> list[int | None]:
+    """The rank of each line of sorted `standings`: 1 for the best; teams equal in
+    wins and points share a rank (1, 1, 3); a team without a counted game has
+    none (None): a tournament nobody has played yet ranks nobody."""
+    result: list[int | None] = []
+    previous: tuple[int, int] | None = None
+    rank = 0
+    for position, line in enumerate(lines, start=1):
+        if not line.games:
+            result.append(None)
+            continue
+        key = (line.wins, line.points_for)
+        if key != previous:
+            rank, previous = position, key
+        result.append(rank)
+    return result
 
 
 def _add_game(line: TeamStanding, report: Mapping[str, Any], index: int, *, solo: bool) -> None:

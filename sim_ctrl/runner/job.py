@@ -219,6 +219,7 @@ def run_job(
 
         started = time.perf_counter()
         report = collect_report(backend, handle, waited, sufficient, job)
+        note_team_faults(backend, handle, waited, report, team_pods(objects))
         timings.collect = time.perf_counter() - started
 
         started = time.perf_counter()
@@ -385,6 +386,53 @@ def collect_report(
             f"seed {report.get('seed')}, expected teams {expected} seed {job.seed}"
         )
     return report
+
+
+TEAM_COLOR_LABEL = "sim-ctrl/team-color"
+"""The label the templates put on a team's pods (cyan / magenta)."""
+AGENT_FAULTS = ("CRASHED", "TIMEOUT", "DISCONNECTED", "MISSING")
+
+
+def team_pods(objects: list[Manifest]) -> dict[str, str]:
+    """Pod name -> team colour (CYAN / MAGENTA), from the pods' team-color label."""
+    pods: dict[str, str] = {}
+    for obj in objects:
+        meta = obj.get("metadata") or {}
+        colour = str((meta.get("labels") or {}).get(TEAM_COLOR_LABEL, "")).upper()
+        if obj.get("kind") == "Pod" and colour in ("CYAN", "MAGENTA"):
+            pods[str(meta.get("name", ""))] = colour
+    return pods
+
+
+def note_team_faults(
+    backend: Backend,
+    handle: Handle,
+    waited: WaitOutcome,
+    report: dict[str, Any],
+    pods: dict[str, str],
+) -> None:
+    """Add to the report's agent message, for every team whose agent did not end
+    OK (it never connected, crashed, hung), how each of its containers ended and
+    the last lines of its output: the job's record then says why a team was
+    MISSING without --retain-logs (print-job-info shows it)."""
+    for colour, agent in (report.get("agents") or {}).items():
+        if not isinstance(agent, dict) or agent.get("status") not in AGENT_FAULTS:
+            continue
+        notes = []
+        for container in waited.containers:
+            if pods.get(container.pod) != colour:
+                continue
+            try:
+                tail = _tail(backend.logs(handle, container.pod, container.container))
+            except Exception as error:  # the logs are a courtesy, as in _describe
+                tail = f"(no logs: {error})"
+            code = f" with code {container.exit_code}" if container.exit_code is not None else ""
+            notes.append(f"{container.key} {container.state}{code}: {tail}")
+        if notes:
+            message = str(agent.get("message") or "").rstrip(".; ")
+            agent["message"] = _shorten(
+                "; ".join([*([message] if message else []), *notes]), REASON_MAX_CHARS
+            )
 
 
 def last_json_object(output: str) -> dict[str, Any] | None:

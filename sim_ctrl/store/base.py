@@ -130,12 +130,12 @@ class JobStore(abc.ABC):
 
     @abc.abstractmethod
     def requeue(self, name: str, reason: str, now: float | None = None) -> bool:
-        """Send a completed or failed job back to pending with fresh tries,
-        dropping its report (print-results --requeue-invalid).
+        """Send a completed, failed or cancelled job back to pending with fresh
+        tries, dropping its report (print-results --requeue-invalid, requeue-jobs).
 
         Earlier failures are kept and a note `Failure(attempt=0, reason=
         "requeued: <reason>")` is appended (attempt 0: not a try); the retry
-        backoff is cleared. False if the job is not completed or failed."""
+        backoff is cleared. False if the job is not completed, failed or cancelled."""
 
     def close(self) -> None:  # noqa: B027 - a no-op unless a store holds connections
         """Release connections."""

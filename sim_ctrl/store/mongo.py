@@ -44,7 +44,15 @@ from pymongo import ReturnDocument
 
 from sim_ctrl.errors import BadStoreUrlError, StoreError
 from sim_ctrl.store.base import DuplicateJobError, JobStore
-from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState
+from sim_ctrl.store.records import (
+    REQUEUEABLE_STATES,
+    Claim,
+    Failure,
+    Job,
+    JobParams,
+    JobState,
+    read_report,
+)
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +146,7 @@ class MongoJobStore(JobStore):
         try:
             yield
         except pymongo.errors.ServerSelectionTimeoutError as error:
-            detail = str(error).split(",")[0][:200]
+            detail = _first_clause(str(error))
             raise StoreError(
                 f"cannot reach MongoDB at {self.where} ({what}): {detail} — "
                 "is the server running and the URL right?"
@@ -249,14 +257,16 @@ class MongoJobStore(JobStore):
             doc = self._reports.find_one({"name": name}, _NO_ID) if tokens else None
         if doc is None or doc["token"] != tokens.get(name):
             return None
-        return dict(doc["report"])
+        return read_report(doc["report"])
 
     def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
         with self._errors("read"):
             tokens = self._completed_tokens({"tournament": tournament})
             docs = list(self._reports.find({"tournament": tournament}, _NO_ID).sort("name", 1))
         return {
-            doc["name"]: doc["report"] for doc in docs if tokens.get(doc["name"]) == doc["token"]
+            doc["name"]: read_report(doc["report"])
+            for doc in docs
+            if tokens.get(doc["name"]) == doc["token"]
         }
 
     # ---- the queue -----------------------------------------------------------
@@ -449,7 +459,10 @@ class MongoJobStore(JobStore):
         note = Failure(attempt=0, reason=f"requeued: {reason}", at=now)
         with self._errors("requeue a job in"):
             before = self._jobs.find_one_and_update(
-                {"name": name, "status": {"$in": [str(JobState.COMPLETED), str(JobState.FAILED)]}},
+                {
+                    "name": name,
+                    "status": {"$in": [str(state) for state in REQUEUEABLE_STATES]},
+                },
                 {
                     "$set": {
                         "status": str(JobState.PENDING),
@@ -495,3 +508,11 @@ def _failed_try_update(
         },
         "$push": {"failures": failure.to_doc()},
     }
+
+
+def _first_clause(text: str, limit: int = 200) -> str:
+    """The server's own words from a pymongo error, without its timeout settings and
+    topology dump: "127.0.0.1:1: [Errno 111] Connection refused"."""
+    head = text.split(", Timeout:")[0].split(" (configured timeouts")[0]
+    head = head.split(", Topology Description")[0]
+    return head[:limit].rstrip(" ,(")

@@ -8,6 +8,7 @@ failed try while tries < max_tries, then failed; pending -> cancelled.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -168,3 +169,30 @@ def job_name(tournament: str, number: int, cyan: str, magenta: str, digits: int 
     """`T:000007:A-vs-B` (a single-team game: `T:000007:A`)."""
     teams = f"{cyan}-vs-{magenta}" if magenta else cyan
     return f"{tournament}:{number:0{digits}d}:{teams}"
+
+
+REQUEUEABLE_STATES = (JobState.COMPLETED, JobState.FAILED, JobState.CANCELLED)
+"""States `JobStore.requeue` sends back to pending."""
+
+UNREADABLE_REPORT = "sim_ctrl:unreadable-report"
+"""The key of what a store returns for a stored report it cannot read (not JSON,
+not an object): `{UNREADABLE_REPORT: "why"}`. A bad report is its job's problem,
+never a crash of the reader: standings leave that job out and name it."""
+
+
+def unreadable_report(problem: str) -> dict[str, Any]:
+    """The stand-in a store returns for a report it cannot read."""
+    return {UNREADABLE_REPORT: problem}
+
+
+def read_report(text: Any) -> dict[str, Any]:
+    """A stored report (JSON text or an already decoded value) as a dict, or the
+    `unreadable_report` stand-in saying what is wrong with it."""
+    if isinstance(text, (str, bytes)):
+        try:
+            text = json.loads(text)
+        except ValueError as error:
+            return unreadable_report(f"the stored report is not JSON: {error}")
+    if not isinstance(text, dict):
+        return unreadable_report(f"the stored report is a {type(text).__name__}, not a JSON object")
+    return dict(text)

@@ -35,7 +35,7 @@ from typing import Any
 
 from sim_ctrl.errors import BadStoreUrlError, StoreError
 from sim_ctrl.store.base import DuplicateJobError, JobStore
-from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState
+from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState, read_report
 
 log = logging.getLogger(__name__)
 
@@ -357,14 +357,14 @@ class SqliteJobStore(JobStore):
     def report(self, name: str) -> dict[str, Any] | None:
         with self._read("read") as conn:
             row = conn.execute(self._REPORTS + " WHERE r.name = ?", (name,)).fetchone()
-        return None if row is None else dict(json.loads(row["report"]))
+        return None if row is None else read_report(row["report"])
 
     def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
         with self._read("read") as conn:
             rows = conn.execute(
                 self._REPORTS + " WHERE r.tournament = ? ORDER BY r.name", (tournament,)
             ).fetchall()
-        return {row["name"]: json.loads(row["report"]) for row in rows}
+        return {row["name"]: read_report(row["report"]) for row in rows}
 
     # ---- the queue -----------------------------------------------------------
     def _settle_expired(self, conn: sqlite3.Connection, now: float) -> None:
@@ -529,7 +529,8 @@ class SqliteJobStore(JobStore):
         now = time.time() if now is None else now
         with self._write("requeue a job in") as conn:
             row = conn.execute(
-                "SELECT failures FROM jobs WHERE name = ? AND status IN ('completed', 'failed')",
+                "SELECT failures FROM jobs WHERE name = ? AND status IN "
+                "('completed', 'failed', 'cancelled')",
                 (name,),
             ).fetchone()
             if row is None:
