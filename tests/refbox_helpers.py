@@ -34,6 +34,9 @@ WAIT = 10.0
 """Wall seconds any single wait in a test may take before it fails."""
 CYAN = {"team": "A", "color": "CYAN", "key": "ka"}
 MAGENTA = {"team": "B", "color": "MAGENTA", "key": "kb"}
+CONTROL_KEY = "kc"
+"""The controller key of test refboxes (make_settings)."""
+CONTROLLER = {"role": "controller", "key": CONTROL_KEY}
 SHORT_GAME = {"production_time": 60.0, "overtime": 10.0}
 """Rules for tests that need only a little of a game (game seconds)."""
 BASE_RULES = {"prepare_loss_probability": 0.0}
@@ -42,7 +45,8 @@ Message = dict[str, Any]
 
 
 def make_settings(**overrides: Any) -> RefboxSettings:
-    """Test settings: teams A (key ka) and B (key kb), port 0, short timeouts.
+    """Test settings: teams A (key ka) and B (key kb), controller key kc, port 0,
+    short timeouts.
 
     `rules` is merged over BASE_RULES (no lost prepares unless asked).
     """
@@ -52,6 +56,7 @@ def make_settings(**overrides: Any) -> RefboxSettings:
         "key_cyan": "ka",
         "team_magenta": "B",
         "key_magenta": "kb",
+        "control_key": CONTROL_KEY,
         "host": HOST,
         "port": 0,
         "seed": 3,

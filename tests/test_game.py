@@ -416,11 +416,11 @@ def failing(agent: ScriptedAgent, robot: str, text: str) -> Task:
 
 
 def scripted_game(
-    cyan: ScriptedAgent, magenta: ScriptedAgent | None = None, seed: int = 3
+    cyan: ScriptedAgent, magenta: ScriptedAgent | None = None, seed: int = 3, robots: int = 1
 ) -> dict[str, Any]:
     game = Game(
         seed,
-        TeamSetup("cyan", cyan, robots=1),
+        TeamSetup("cyan", cyan, robots=robots),
         TeamSetup("magenta", magenta, robots=1) if magenta is not None else None,
         DETERMINISTIC,
     )
@@ -481,54 +481,57 @@ def test_cancel_skill() -> None:
 
 
 def occupying_game(cyan_leaves_at: float | None) -> tuple[dict[str, Any], ScriptedAgent]:
-    """C-R1 takes C-BS-O; M-R1 (entering 15 s later) is sent to the same side."""
+    """C-R1 takes C-BS-O; C-R2 (entering 15 s later) is sent to the same side.
+    (A robot of the other team cannot be sent there: its machines are off limits.)"""
 
-    def cyan(agent: ScriptedAgent) -> Task:
+    def first(agent: ScriptedAgent) -> Task:
         yield from agent.enter("C-R1")
         yield from agent.goto("C-R1", "C-BS-O")
         if cyan_leaves_at is not None:
             yield WaitUntil(lambda w: w.time >= cyan_leaves_at)
             yield from agent.goto("C-R1", "C-BS-I")
 
-    def magenta(agent: ScriptedAgent) -> Task:
-        yield from agent.enter("M-R1", wait=15)
-        yield from agent.goto("M-R1", "C-BS-O")
+    def second(agent: ScriptedAgent) -> Task:
+        yield from agent.enter("C-R2", wait=15)
+        yield from agent.goto("C-R2", "C-BS-O")
 
-    cyan_agent, magenta_agent = ScriptedAgent({1: cyan}), ScriptedAgent({1: magenta})
-    report = scripted_game(cyan_agent, magenta_agent)
-    assert cyan_agent.failures == []
-    return report, magenta_agent
+    cyan_agent = ScriptedAgent({1: first, 2: second})
+    report = scripted_game(cyan_agent, ScriptedAgent({}), robots=2)
+    return report, cyan_agent
 
 
 def _waiting_since(report: dict[str, Any]) -> float:
-    """When M-R1 reached the node before C-BS-O and began to wait."""
+    """When C-R2 reached the node before C-BS-O and began to wait."""
     drive = next(
-        e for e in events(report, "drive") if e["robot"] == "M-R1" and e["path"][0] == "M-ins-in"
+        e for e in events(report, "drive") if e["robot"] == "C-R2" and e["path"][0] == "C-ins-in"
     )
     assert drive["path"][-1] != "C-BS-O"  # it stopped short of the occupied side
     return drive["t"] + drive["duration"]
 
 
 def test_occupied_side_fails_after_the_wait_timeout() -> None:
-    report, magenta = occupying_game(cyan_leaves_at=None)
-    assert magenta.failures == ['M-R1: ppgoto{place="C-BS-O"}: C-BS-O is occupied by C-R1']
-    (failed,) = skill_events(report, "M-R1", "FAILED")
+    report, cyan = occupying_game(cyan_leaves_at=None)
+    # A teammate is named; a robot of the other team never is.
+    assert cyan.failures == [
+        'C-R2: ppgoto{place="C-BS-O"}: C-BS-O stayed occupied by C-R1 for 15 s'
+    ]
+    (failed,) = skill_events(report, "C-R2", "FAILED")
     waited = failed["t"] - _waiting_since(report)
     assert waited == pytest.approx(DETERMINISTIC.place_wait_timeout, abs=1e-3)
 
 
 def test_occupied_side_is_taken_when_the_first_robot_leaves_in_time() -> None:
-    report, magenta = occupying_game(cyan_leaves_at=50.0)
+    report, cyan = occupying_game(cyan_leaves_at=40.0)
     waiting_since = _waiting_since(report)
-    assert waiting_since < 50.0 < waiting_since + DETERMINISTIC.place_wait_timeout
-    assert magenta.failures == []
-    goto = [e for e in skill_events(report, "M-R1", "FINAL") if e["skill"].startswith("ppgoto")]
+    assert waiting_since < 40.0 < waiting_since + DETERMINISTIC.place_wait_timeout
+    assert cyan.failures == []
+    goto = [e for e in skill_events(report, "C-R2", "FINAL") if e["skill"].startswith("ppgoto")]
     assert len(goto) == 1
     last_leg = [
-        e for e in events(report, "drive") if e["robot"] == "M-R1" and e["path"][-1] == "C-BS-O"
+        e for e in events(report, "drive") if e["robot"] == "C-R2" and e["path"][-1] == "C-BS-O"
     ]
-    assert [e["t"] for e in last_leg] == [50.0]  # it moved on as soon as C-R1 left
-    assert goto[0]["t"] > 50.0
+    assert [e["t"] for e in last_leg] == [40.0]  # it moved on as soon as C-R1 left
+    assert goto[0]["t"] > 40.0
 
 
 def test_a_single_team_game_at_zero_ends_at_900_without_overtime() -> None:

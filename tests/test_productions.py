@@ -361,9 +361,9 @@ def test_product_no_order_asks_for_scores_nothing() -> None:
     assert points_of(report) == []
 
 
-# ---- obstruction (seed Table 1; decision: −20 for the feeding team) -------------
-def test_obstruction_into_opponent_slide() -> None:
-    """A cyan base into M-RS1's slide: −20 for cyan, the +2 for magenta (§7.2)."""
+# ---- obstruction (seed Table 1; decision 2026-12-14: refused, −20 for the team that tried)
+def test_a_feed_into_the_opponents_slide_is_refused_and_costs_the_obstruction() -> None:
+    """A cyan base for M-RS1's slide: refused at once, −20 for cyan, no +2 for magenta."""
 
     def script(agent: ScriptedAgent) -> Task:
         yield from agent.enter(ROBOT)
@@ -371,15 +371,17 @@ def test_obstruction_into_opponent_slide() -> None:
         yield from agent.to_slide(ROBOT, "M-RS1")
 
     _, agent, report = play(3, script, magenta=TeamSetup("idle", IdleAgent(), robots=1))
-    assert agent.failures == []
-    assert points_of(report) == [(-20, "Obstruction: workpiece fed into opponent machine M-RS1")]
-    assert points_of(report, "MAGENTA") == [base("M-RS1")]
-    assert report["total-points"] == [-20, 2]
-    assert report["winner"] == "MAGENTA"
+    assert agent.failures == [
+        'C-R1: bring_product_to{place="M-RS1", side="input", slide=true}: M-RS1 belongs to '
+        "the other team: its machines are off limits (obstruction penalty)"
+    ]
+    assert points_of(report) == [(-20, "Obstruction: tried to put into opponent machine M-RS1")]
+    assert points_of(report, "MAGENTA") == []
+    assert not [e for e in report["events"] if e["type"] == "workpiece_fed"]
 
 
-def test_obstruction_into_opponent_input() -> None:
-    """A cyan base on M-CS1's input: −20 for cyan; the unprepared CS breaks (§3.7 item 4).
+def test_a_put_onto_the_opponents_input_is_refused_and_breaks_nothing() -> None:
+    """A cyan base for M-CS1's input: refused, −20 for cyan; M-CS1 stays IDLE.
 
     Each phase total is clipped at 0 for the game score (§1.6), so −20 : 0 is a tie
     and the game goes to overtime (§1.5).
@@ -391,15 +393,16 @@ def test_obstruction_into_opponent_input() -> None:
         yield Skill(ROBOT, 'bring_product_to{place="M-CS1", side="input"}')
 
     _, agent, report = play(3, script, magenta=TeamSetup("idle", IdleAgent(), robots=1))
-    assert agent.failures == []
-    assert points_of(report) == [(-20, "Obstruction: workpiece fed into opponent machine M-CS1")]
+    assert len(agent.failures) == 1 and "off limits" in agent.failures[0]
+    assert points_of(report) == [(-20, "Obstruction: tried to put into opponent machine M-CS1")]
     assert points_of(report, "MAGENTA") == []
     assert report["total-points"] == [-20, 0]
     assert report["game-points"] == [0, 0]
     assert report["overtime"] is True
-    broken = [
+    assert not [
         e
         for e in report["events"]
         if e["type"] == "machine_state" and e["machine"] == "M-CS1" and e["state"] == "BROKEN"
     ]
-    assert [e["reason"] for e in broken] == ["workpiece at input while IDLE"]
+    (refusal,) = [e for e in report["events"] if e["type"] == "off_limits"]
+    assert (refusal["robot"], refusal["place"]) == ("C-R1", "M-CS1")

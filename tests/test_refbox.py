@@ -22,6 +22,7 @@ from typing import Any
 import pytest
 import typer
 from refbox_helpers import (
+    CONTROLLER,
     CYAN,
     MAGENTA,
     SHORT_GAME,
@@ -553,7 +554,7 @@ def test_a_team_can_join_a_lockstep_game_in_which_nobody_is_waited_for(
 
         monkeypatch.setattr(engine, "run_instant", busy_instant)
         controller = box.client()
-        controller.hello(role="controller")
+        controller.hello(**CONTROLLER)
         late = box.client()  # connected before the start, says hello during the game
         controller.result("start_game")
         controller.wait_for(
@@ -571,7 +572,7 @@ def test_a_team_can_join_a_lockstep_game_in_which_nobody_is_waited_for(
 def test_connections_without_a_team_are_forgotten_when_they_close() -> None:
     with running_refbox(rules=SHORT_GAME, start="manual") as box:
         controller = box.client()
-        controller.hello(role="controller")
+        controller.hello(**CONTROLLER)
         refused = box.client()
         assert error_code(refused.call("hello", {**CYAN, "key": "kb"})) == msg.FORBIDDEN
         silent = box.raw_socket()
@@ -586,7 +587,7 @@ def test_connections_without_a_team_are_forgotten_when_they_close() -> None:
         wait_until(lambda: len(box.server.clients) == 2, what="only the team clients")
         assert {c.team for c in box.server.clients} == {Team.CYAN, Team.MAGENTA}
         starter = box.client()
-        starter.hello(role="controller")
+        starter.hello(**CONTROLLER)
         starter.result("start_game")
         cyan.next_step()
         report = finish(box)
@@ -732,7 +733,7 @@ def test_lockstep_over_tcp_is_deterministic_and_equals_the_in_process_game() -> 
 def test_a_controller_sees_who_is_missing_starts_the_game_and_gets_the_report() -> None:
     with running_refbox(rules=SHORT_GAME, start="manual", start_timeout=0.2) as box:
         controller = box.client()
-        first = controller.hello(role="controller")
+        first = controller.hello(**CONTROLLER)
         assert first["phase"] == "PRE_GAME"
         assert first["connected"] == []
         assert first["missing"] == ["A (CYAN)", "B (MAGENTA)"]
@@ -799,6 +800,8 @@ def test_rcll_refbox_flags_reach_the_settings(monkeypatch: pytest.MonkeyPatch) -
     seen: list[RefboxSettings] = []
 
     class NoGame:
+        control_key_drawn = False
+
         def __init__(self, settings: RefboxSettings):
             seen.append(settings)
 

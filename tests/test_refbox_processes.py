@@ -18,7 +18,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-from refbox_helpers import CYAN, HOST, free_port, running_refbox
+from refbox_helpers import CONTROLLER, CYAN, HOST, free_port, running_refbox
 
 from sim_ctrl.agents import AGENTS
 from sim_ctrl.sim.report import validate_report
@@ -108,7 +108,7 @@ def test_an_agent_with_a_wrong_key_exits_3_and_says_why() -> None:
             [AGENT, "greedy", *identity, "--port", str(box.port), "--connect-timeout", "5"]
         )
         controller = box.client()
-        controller.hello(role="controller")
+        controller.hello(**CONTROLLER)
         controller.result("start_game")
         box.join()
     assert result.returncode == 3, result.stderr

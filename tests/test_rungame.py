@@ -9,7 +9,7 @@ import threading
 import time
 
 import pytest
-from refbox_helpers import CYAN, MAGENTA, SHORT_GAME, free_port, running_refbox
+from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, SHORT_GAME, free_port, running_refbox
 from typer.testing import CliRunner
 
 from sim_ctrl.cli.main import app
@@ -20,6 +20,7 @@ runner = CliRunner()
 
 
 def run_game(port: int, *extra: str, env: dict[str, str] | None = None) -> tuple[int, str, str]:
+    env = {"RCLL_REFBOX_CONTROL_KEY": CONTROL_KEY} if env is None else env
     result = runner.invoke(
         app, ["run-game", "--host", "127.0.0.1", "--port", str(port), *extra], env=env
     )

@@ -3,6 +3,8 @@
 Listens on TCP, waits for the agents, plays the game, writes the report to
 `--report` and as the last line of stdout, exits 0. Settings come from flags,
 `RCLL_REFBOX_*` environment variables and an optional YAML `--config` file.
+Without a controller key it draws one and prints it on stderr (or writes it
+to `--control-key-file`): a controller (run-game, `sim-ctrl watch`) needs it.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import asyncio
 import dataclasses
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -77,9 +80,41 @@ def refbox(
     rate_burst: Annotated[
         float | None, typer.Option(help="Requests a client may send at once (token bucket size).")
     ] = None,
+    team_rate_limit: Annotated[
+        float | None,
+        typer.Option(help="Requests per wall second all of one team's connections may send."),
+    ] = None,
+    team_rate_burst: Annotated[
+        float | None, typer.Option(help="Requests one team may send at once (its bucket size).")
+    ] = None,
     control_key: Annotated[
         str | None,
-        typer.Option(help="Key a controller must give in hello (empty: any local controller)."),
+        typer.Option(
+            help="Key a controller must give in hello (empty: a random key is drawn and "
+            "printed on stderr, or written to --control-key-file)."
+        ),
+    ] = None,
+    control_key_file: Annotated[
+        Path | None,
+        typer.Option(help="Write the drawn controller key to this file (mode 0600)."),
+    ] = None,
+    hello_timeout: Annotated[
+        float | None,
+        typer.Option(help="Wall seconds a new connection has to say hello before it is closed."),
+    ] = None,
+    max_pending_connections: Annotated[
+        int | None,
+        typer.Option(help="Connections that may wait for hello; a new one closes the oldest."),
+    ] = None,
+    failed_hellos_per_minute: Annotated[
+        float | None,
+        typer.Option(
+            help="Failed hellos per minute from one address before its hellos are delayed."
+        ),
+    ] = None,
+    hello_throttle_delay: Annotated[
+        float | None,
+        typer.Option(help="Wall seconds a hello from a throttled address waits."),
     ] = None,
     config: Annotated[
         Path | None, typer.Option(help="YAML file with settings (flags override it).")
@@ -115,7 +150,14 @@ def refbox(
         "max_line_bytes": max_line_bytes,
         "rate_limit": rate_limit,
         "rate_burst": rate_burst,
+        "team_rate_limit": team_rate_limit,
+        "team_rate_burst": team_rate_burst,
         "control_key": control_key,
+        "control_key_file": str(control_key_file) if control_key_file else None,
+        "hello_timeout": hello_timeout,
+        "max_pending_connections": max_pending_connections,
+        "failed_hellos_per_minute": failed_hellos_per_minute,
+        "hello_throttle_delay": hello_throttle_delay,
     }
     if config is not None and not config.is_file():
         raise typer.BadParameter(f"no such file: {config}", param_hint="--config")
@@ -132,6 +174,8 @@ def refbox(
     except yaml.YAMLError as error:
         typer.echo(f"rcll-refbox: {yaml_error_line(config, error)}", err=True)
         raise typer.Exit(2) from error
+    if server.control_key_drawn:
+        _tell_control_key(server.control_key, settings.control_key_file)
     try:
         result = asyncio.run(server.run())
     except OSError as error:
@@ -144,6 +188,23 @@ def refbox(
     sys.stdout.flush()
     if settings.report and not write_report_file(Path(settings.report), line + "\n", "rcll-refbox"):
         raise typer.Exit(1)
+
+
+def _tell_control_key(key: str, path: str) -> None:
+    """Hand the drawn controller key to whoever runs the controller: a file only
+    its owner reads, or stderr."""
+    if not path:
+        typer.echo(f"rcll-refbox: controller key (give it to run-game --key): {key}", err=True)
+        return
+    try:
+        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(descriptor, "w", encoding="utf-8") as file:
+            file.write(key + "\n")
+        os.chmod(path, 0o600)  # an existing file keeps its mode otherwise
+    except OSError as error:
+        typer.echo(f"rcll-refbox: cannot write the controller key to {path}: {error}", err=True)
+        raise typer.Exit(2) from error
+    typer.echo(f"rcll-refbox: controller key written to {path}", err=True)
 
 
 def main() -> None:

@@ -11,6 +11,7 @@ calls an agent's `step`) and on the wire (one JSON object per line).
 from __future__ import annotations
 
 import math
+import reprlib
 from typing import Any
 
 PROTOCOL_VERSION = "1.0"
@@ -48,12 +49,20 @@ PARSE_ERROR = -32700
 INVALID_REQUEST = -32600
 METHOD_NOT_FOUND = -32601
 INVALID_PARAMS = -32602
+INTERNAL_ERROR = -32603
+"""The referee failed while handling this request: the request had no effect
+(or only part of it), the game goes on."""
 FORBIDDEN = -32001
 """The request names a robot or machine of the other team."""
 NOT_RUNNING = -32002
 """The request needs the production phase to be running."""
 RATE_LIMITED = -32003
 """Too many requests: this one was not applied."""
+
+MAX_ID_NUMBER = 2**53
+"""Largest magnitude of a numeric request id (the integers a JSON double holds exactly)."""
+MAX_ID_LENGTH = 256
+"""Longest string request id, characters."""
 
 
 def notification(method: str, params: dict[str, Any]) -> dict[str, Any]:
@@ -82,6 +91,30 @@ class RequestError(Exception):
         super().__init__(message)
         self.code = code
         self.message = message
+
+
+def valid_id(value: Any) -> bool:
+    """A request id the referee echoes: null, a string of at most MAX_ID_LENGTH
+    characters or a finite number of magnitude at most MAX_ID_NUMBER."""
+    if value is None:
+        return True
+    if isinstance(value, str):
+        return len(value) <= MAX_ID_LENGTH
+    return is_number(value) and abs(value) <= MAX_ID_NUMBER
+
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel = 2
+_SHORT.maxstring = 60
+_SHORT.maxother = 60
+_SHORT.maxlong = 40
+_SHORT.maxlist = _SHORT.maxdict = _SHORT.maxtuple = 4
+
+
+def short_repr(value: Any) -> str:
+    """A bounded repr of a value a client sent, for error messages: long
+    strings and numbers are cut and deep nesting is not followed."""
+    return _SHORT.repr(value)
 
 
 def is_number(value: Any) -> bool:

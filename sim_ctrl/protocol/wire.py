@@ -2,9 +2,12 @@
 
 `encode` adds `"jsonrpc": "2.0"` and the newline; `decode` turns one line
 into a message or raises `WireError` with the JSON-RPC code to answer with
-(-32700 for bytes that are not JSON, -32600 for JSON that is not a request
-object). `LineBuffer` splits a byte stream into lines and refuses lines
-longer than a limit without losing the lines after it. Used by the refbox
+(-32700 for bytes that are not JSON, including numbers too long to convert
+and nesting too deep to parse; -32600 for JSON that is not a request object,
+is nested deeper than `MAX_DEPTH` or has an id that is not a string, a
+number in range or null: those are answered with id null). `LineBuffer`
+splits a byte stream into lines and refuses lines longer than a limit
+without losing the lines after it. Used by the refbox
 server and by the client SDK.
 """
 
@@ -17,6 +20,9 @@ from sim_ctrl.protocol import messages as msg
 
 DEFAULT_MAX_LINE_BYTES = 64 * 1024
 """Longest line the refbox accepts (64 KiB; issue: configurable)."""
+MAX_DEPTH = 32
+"""Deepest nesting of arrays and objects accepted in a message: no request
+needs more than 3, and deep values cost recursion wherever they are used."""
 
 
 class WireError(Exception):
@@ -28,7 +34,13 @@ class WireError(Exception):
 
 
 def encode(message: dict[str, Any]) -> bytes:
-    return (json.dumps({"jsonrpc": "2.0", **message}, separators=(",", ":")) + "\n").encode()
+    """One line of strict JSON.
+
+    Raises:
+        ValueError: the message holds NaN or an infinity (not JSON).
+    """
+    line = json.dumps({"jsonrpc": "2.0", **message}, separators=(",", ":"), allow_nan=False)
+    return (line + "\n").encode()
 
 
 def decode(line: bytes) -> dict[str, Any]:
@@ -39,17 +51,44 @@ def decode(line: bytes) -> dict[str, Any]:
     """
     try:
         message = json.loads(line.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise WireError(msg.PARSE_ERROR, f"invalid JSON: {error}") from error
+    except RecursionError as error:
+        raise WireError(msg.PARSE_ERROR, "invalid JSON: nested too deeply") from error
+    except (UnicodeDecodeError, ValueError) as error:
+        # ValueError covers JSONDecodeError and integers of more than 4300 digits.
+        raise WireError(msg.PARSE_ERROR, f"invalid JSON: {str(error)[:200]}") from error
     if not isinstance(message, dict):
         raise WireError(
             msg.INVALID_REQUEST, "a message is a JSON object (batches are not supported)"
+        )
+    # Each level of nesting needs a bracket, so a line with few brackets is shallow.
+    if line.count(b"[") + line.count(b"{") > MAX_DEPTH and _depth(message) > MAX_DEPTH:
+        raise WireError(msg.INVALID_REQUEST, f"a message may nest at most {MAX_DEPTH} levels")
+    if not msg.valid_id(message.get("id")):
+        raise WireError(
+            msg.INVALID_REQUEST,
+            f"id must be a string of at most {msg.MAX_ID_LENGTH} characters, "
+            "a number of magnitude at most 2**53 or null",
         )
     version = message.get("jsonrpc", "2.0")
     if version != "2.0":
         raise WireError(msg.INVALID_REQUEST, 'jsonrpc must be "2.0"', message.get("id"))
     message.pop("jsonrpc", None)
     return message
+
+
+def _depth(value: Any) -> int:
+    """Nesting depth of arrays and objects (a scalar is 0), without recursion."""
+    deepest = 0
+    stack = [(value, 1)]
+    while stack:
+        item, level = stack.pop()
+        children = item.values() if isinstance(item, dict) else item
+        if isinstance(item, dict | list):
+            deepest = max(deepest, level)
+            if level > MAX_DEPTH:
+                return level
+            stack.extend((child, level + 1) for child in children)
+    return deepest
 
 
 class LineBuffer:

@@ -11,8 +11,14 @@ wall-clock step timeout passed: the step is skipped and counted). In
 realtime mode game time is `time_scale` x wall time.
 
 Nothing a client sends, or fails to send, can stop the game: bad bytes,
-over-long lines and unknown methods get JSON-RPC errors, a client that floods
-is rate limited, one that stops reading is dropped, and one that skips
+over-long lines, bad ids and unknown methods get JSON-RPC errors, a failure
+while handling one request is that request's -32603 error (logged once), a
+client or a team that floods is rate limited, one that stops reading is
+dropped, a connection that does not say hello within `hello_timeout` is closed
+and at most `max_pending_connections` may wait for their hello (see
+`guard.py` for the throttling of failed hellos). A controller must give the
+controller key; without one configured the server draws a random key
+(`control_key`). A client that skips
 `max_skipped_steps` steps in a row is *unresponsive*: the game stops waiting
 for it (it still gets every notification and step, and each step it does not
 sync still counts in its `skipped_steps`) until it sends any message again.
@@ -26,7 +32,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
 import logging
+import secrets
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
@@ -35,6 +43,7 @@ from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.messages import is_number
 from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
 from sim_ctrl.protocol.wire import LineBuffer, WireError, decode, encode
+from sim_ctrl.refbox.guard import AcceptErrors, HelloThrottle, TokenBucket
 from sim_ctrl.refbox.settings import RefboxSettings
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
@@ -48,6 +57,11 @@ POINTS = "points"
 MAX_WRITE_BUFFER = 16 * 1024 * 1024
 """A client that lets this much output pile up unread is dropped (bytes)."""
 READ_CHUNK = 64 * 1024
+PENDING_GRACE = 0.1
+"""Wall seconds a new connection may wait for hello before it can be closed to make
+room for newer ones (see `RefboxServer._check_pending`)."""
+CONTROL_KEY_BYTES = 16
+"""Random bytes of a controller key the refbox draws itself (32 hex digits)."""
 TEAM_METHODS = frozenset(msg.REQUESTS)
 ROBOT_SCOPED = frozenset({msg.EXEC_SKILL, msg.CANCEL_SKILL, msg.SEND_BEACON})
 CHANGES_THE_GAME = frozenset(
@@ -61,6 +75,9 @@ the same seed and the same agents give the same game whatever the timing."""
 class Client:
     writer: asyncio.StreamWriter
     peer: str
+    bucket: TokenBucket
+    source: str = ""
+    """The peer's address without the port: what failed hellos are counted by."""
     role: str = ""
     team: Team | None = None
     robot: str = ""
@@ -75,10 +92,11 @@ class Client:
     unresponsive: bool = False
     """Not waited for in lockstep: `missed` reached max_skipped_steps and the
     client has sent nothing since."""
-    tokens: float = 0.0
     deferred: list[dict[str, Any]] = field(default_factory=list)
-    last_refill: float = 0.0
     closed: bool = False
+    hello_timer: asyncio.TimerHandle | None = None
+    accepted_at: float = 0.0
+    """Event-loop time of the accept."""
 
     def send(self, message: dict[str, Any]) -> None:
         if self.closed:
@@ -87,12 +105,22 @@ class Client:
             log.warning("%s does not read its messages; dropping it", self.peer)
             self.abort()
             return
-        self.writer.write(encode(message))
+        try:
+            line = encode(message)
+        except (ValueError, TypeError, RecursionError) as error:
+            # Only a bug can get here (ids and values are checked on the way in);
+            # the client still gets an answer it can parse.
+            log.error("cannot encode a message for %s: %s", self.peer, error)
+            request_id = message.get("id") if msg.valid_id(message.get("id")) else None
+            line = encode(msg.error(request_id, msg.INTERNAL_ERROR, "internal error"))
+        self.writer.write(line)
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
             self.synced.set()
+            if self.hello_timer is not None:
+                self.hello_timer.cancel()
             self.writer.close()
 
     def abort(self) -> None:
@@ -107,6 +135,15 @@ class RefboxServer:
         self.settings = settings
         rules = RulesConfig.from_dict(settings.rules)
         self.keys = {Team.CYAN: settings.key_cyan, Team.MAGENTA: settings.key_magenta}
+        self.control_key = settings.control_key or secrets.token_hex(CONTROL_KEY_BYTES)
+        """The key a controller must give; drawn at random when the settings have none."""
+        self.control_key_drawn = not settings.control_key
+        self.hello_throttle = HelloThrottle(
+            settings.failed_hellos_per_minute, settings.hello_throttle_delay
+        )
+        self._team_buckets: dict[Team, TokenBucket] = {}
+        self.evicted_connections = 0
+        """Connections closed before their hello because max_pending_connections waited."""
         cyan = self._team(settings.team_cyan, settings.robots_cyan)
         magenta = self._team(settings.team_magenta, settings.robots_magenta)
         self.game = Game(settings.seed, cyan, magenta, rules)
@@ -120,6 +157,9 @@ class RefboxServer:
         self._handlers: set[asyncio.Task[None]] = set()
         self._started_at: str | None = None
         self._points_told = 0
+        self._failures_logged: set[str] = set()
+        self._pending_check: asyncio.TimerHandle | None = None
+        self._overdue = 0
         self._state_told: tuple[int, str, int] | None = None
 
     @staticmethod
@@ -130,6 +170,20 @@ class RefboxServer:
     async def run(self, ready: asyncio.Event | None = None) -> dict[str, Any]:
         """Serve one game; return its report. `ready` is set once listening."""
         self._loop = asyncio.get_running_loop()
+        self._team_buckets = {
+            team: TokenBucket(
+                self.settings.team_rate_limit, self.settings.team_rate_burst, self._loop.time()
+            )
+            for team in Team
+        }
+        accept_errors = AcceptErrors(self._loop)
+        accept_errors.install()
+        try:
+            return await self._serve(ready)
+        finally:
+            accept_errors.uninstall()
+
+    async def _serve(self, ready: asyncio.Event | None) -> dict[str, Any]:
         server = await asyncio.start_server(
             self._serve_client, self.settings.host, self.settings.port, limit=READ_CHUNK
         )
@@ -297,7 +351,7 @@ class RefboxServer:
                     continue
                 requests, client.deferred = client.deferred, []
                 for request in requests:
-                    response = self.game.handle_request(team, request)
+                    response = self._handle_safely(team, request)
                     if response is not None:
                         client.send(response)
 
@@ -403,11 +457,19 @@ class RefboxServer:
         if task is not None:
             self._handlers.add(task)
             task.add_done_callback(self._handlers.discard)
-        peer = str(writer.get_extra_info("peername"))
-        client = Client(writer, peer, tokens=self.settings.rate_burst)
+        address = writer.get_extra_info("peername")
+        peer = str(address)
+        source = str(address[0]) if isinstance(address, tuple) and address else peer
         assert self._loop is not None
-        client.last_refill = self._loop.time()
+        bucket = TokenBucket(self.settings.rate_limit, self.settings.rate_burst, self._loop.time())
+        client = Client(writer, peer, bucket, source=source)
+        client.accepted_at = self._loop.time()
         self.clients.append(client)
+        if self._pending_check is None:
+            self._pending_check = self._loop.call_later(PENDING_GRACE, self._check_pending)
+        client.hello_timer = self._loop.call_later(
+            self.settings.hello_timeout, self._hello_overdue, client
+        )
         lines = LineBuffer(self.settings.max_line_bytes)
         try:
             while not client.closed:
@@ -418,10 +480,13 @@ class RefboxServer:
                     if client.unresponsive:  # any message: it is waited for again
                         client.unresponsive = False
                         log.info("%s (%s) is back", client.peer, client.team)
-                    if isinstance(item, WireError):
-                        client.send(msg.error(item.request_id, item.code, item.message))
-                        continue
-                    self._receive(client, item)
+                    if not client.role:
+                        delay = self.hello_throttle.delay(client.source, self._loop.time())
+                        if delay:
+                            await asyncio.sleep(delay)
+                            if client.closed:
+                                break
+                    self._receive_safely(client, item)
                     if client.closed:
                         break
                 await self._drain(client)
@@ -435,21 +500,91 @@ class RefboxServer:
                 # Team clients stay, for the skipped_steps and clients of the report.
                 self.clients.remove(client)
 
+    def _check_pending(self) -> None:
+        """Keep at most max_pending_connections waiting for hello, closing the
+        oldest. Only connections older than PENDING_GRACE are closed: in a burst
+        of accepted connections, an agent's hello is read a moment after its
+        accept, and must not lose its place to the silent ones accepted with it."""
+        self._pending_check = None
+        assert self._loop is not None
+        pending = [c for c in self.clients if not c.role and not c.closed]
+        excess = len(pending) - self.settings.max_pending_connections
+        if excess <= 0:
+            return
+        old_enough = self._loop.time() - PENDING_GRACE
+        for oldest in [c for c in pending if c.accepted_at <= old_enough][:excess]:
+            self.evicted_connections += 1
+            if _worth_logging(self.evicted_connections):
+                log.warning(
+                    "%d connections wait for their hello: closing the oldest (%d so far)",
+                    len(pending),
+                    self.evicted_connections,
+                )
+            oldest.send(
+                msg.error(None, msg.RATE_LIMITED, "too many connections waiting for hello")
+            )
+            oldest.abort()
+            excess -= 1
+        if excess > 0:
+            self._pending_check = self._loop.call_later(PENDING_GRACE, self._check_pending)
+
+    def _hello_overdue(self, client: Client) -> None:
+        client.hello_timer = None
+        if not client.role and not client.closed:
+            self._overdue += 1
+            if _worth_logging(self._overdue):
+                log.info(
+                    "%s said no hello within %g s: closing it (%d so far)",
+                    client.peer,
+                    self.settings.hello_timeout,
+                    self._overdue,
+                )
+            client.send(
+                msg.error(
+                    None,
+                    msg.INVALID_REQUEST,
+                    f"no hello within {self.settings.hello_timeout:g} s; closing",
+                )
+            )
+            client.close()
+
+    def _receive_safely(self, client: Client, item: bytes | WireError) -> None:
+        """Handle one line; whatever goes wrong is this line's error, not the game's."""
+        try:
+            if isinstance(item, WireError):
+                self._refuse(client, None, item.code, item.message)
+            else:
+                self._receive(client, item)
+        except Exception:
+            key = "receive"
+            if key not in self._failures_logged:
+                self._failures_logged.add(key)
+                log.exception("internal error handling a message from %s", client.peer)
+            else:
+                log.warning("internal error handling a message from %s again", client.peer)
+            self._refuse(client, None, msg.INTERNAL_ERROR, "internal error; the game goes on")
+
+    def _refuse(self, client: Client, request_id: Any, code: int, text: str) -> None:
+        """Answer with an error; a team client's refusals count in its report."""
+        client.send(msg.error(request_id, code, text))
+        if client.team is not None:
+            self.game.rejected(client.team, "", code, text)
+
     def _receive(self, client: Client, line: bytes) -> None:
         try:
             message = decode(line)
         except WireError as error:
-            client.send(msg.error(error.request_id, error.code, error.message))
+            self._refuse(client, error.request_id, error.code, error.message)
             return
         request_id = message.get("id")
         method = message.get("method")
         if not isinstance(method, str):
             if "result" in message or "error" in message:
                 return  # a response from the client: nothing asked it
-            client.send(msg.error(request_id, msg.INVALID_REQUEST, "a request needs a method"))
+            self._refuse(client, request_id, msg.INVALID_REQUEST, "a request needs a method")
             return
         if not self._take_token(client):
-            client.send(msg.error(request_id, msg.RATE_LIMITED, "rate limit exceeded; slow down"))
+            self._refuse(client, request_id, msg.RATE_LIMITED, "rate limit exceeded; slow down")
             return
         if method == HELLO:
             self._hello(client, request_id, message.get("params"))
@@ -461,20 +596,24 @@ class RefboxServer:
             self._team_request(client, message)
 
     def _take_token(self, client: Client) -> bool:
+        """One token from the connection's bucket and, for a team client, the team's."""
         assert self._loop is not None
         now = self._loop.time()
-        elapsed, client.last_refill = now - client.last_refill, now
-        client.tokens = min(
-            self.settings.rate_burst, client.tokens + elapsed * self.settings.rate_limit
-        )
-        if client.tokens < 1.0:
+        team_bucket = self._team_buckets.get(client.team) if client.team is not None else None
+        if team_bucket is not None and not team_bucket.available(now):
             return False
-        client.tokens -= 1.0
+        if not client.bucket.take(now):
+            return False
+        if team_bucket is not None:
+            team_bucket.take(now)
         return True
 
     def _hello(self, client: Client, request_id: Any, params: Any) -> None:
         def refuse(code: int, text: str, close: bool = False) -> None:
             client.send(msg.error(request_id, code, text))
+            if code == msg.FORBIDDEN:
+                assert self._loop is not None
+                self.hello_throttle.failed(client.source, self._loop.time())
             if close:
                 client.close()
 
@@ -484,12 +623,13 @@ class RefboxServer:
             return refuse(msg.INVALID_PARAMS, "hello needs params {team, color, key, role}")
         role = params.get("role", "central")
         if role == "controller":
-            if self.settings.control_key and params.get("key") != self.settings.control_key:
+            if not _same_key(params.get("key"), self.control_key):
                 return refuse(msg.FORBIDDEN, "wrong controller key", close=True)
             client.role = role
+            self._said_hello(client)
             client.send(msg.result(request_id, self._status()))
             return None
-        if role not in ("central", "robot"):
+        if not isinstance(role, str) or role not in ("central", "robot"):
             return refuse(msg.INVALID_PARAMS, "role must be central, robot or controller")
         color = params.get("color")
         if color not in ("CYAN", "MAGENTA"):
@@ -501,18 +641,19 @@ class RefboxServer:
         if params.get("team") != setup.name:
             return refuse(
                 msg.FORBIDDEN,
-                f"{team} is played by {setup.name!r}, not {params.get('team')!r}",
+                f"{team} is played by {setup.name!r}, not {msg.short_repr(params.get('team'))}",
                 close=True,
             )
-        if params.get("key") != self.keys[team]:
+        if not _same_key(params.get("key"), self.keys[team]):
             return refuse(msg.FORBIDDEN, f"wrong crypto key for {setup.name}", close=True)
         robot = ""
         if role == "robot":
             robot = params.get("robot", "")
             own = [r.name for r in self.game.robots.values() if r.team is team]
-            if robot not in own:
+            if not isinstance(robot, str) or robot not in own:
                 return refuse(msg.INVALID_PARAMS, f"robot must be one of {', '.join(own)}")
         client.role, client.team, client.robot = role, team, robot
+        self._said_hello(client)
         hello = self.game.referee.hello(team)
         hello.update(
             role=role,
@@ -538,6 +679,12 @@ class RefboxServer:
         if self.settings.start == "auto" and self._teams_ready():
             self._started.set()
         return None
+
+    @staticmethod
+    def _said_hello(client: Client) -> None:
+        if client.hello_timer is not None:
+            client.hello_timer.cancel()
+            client.hello_timer = None
 
     def _status(self) -> dict[str, Any]:
         game = self.game
@@ -579,8 +726,8 @@ class RefboxServer:
             and isinstance(params, dict)
             and params.get("robot") != client.robot
         ):
-            client.send(
-                msg.error(request_id, msg.FORBIDDEN, f"this connection drives {client.robot} only")
+            self._refuse(
+                client, request_id, msg.FORBIDDEN, f"this connection drives {client.robot} only"
             )
             return
         in_play = self.game.phase is GamePhase.PRODUCTION
@@ -589,7 +736,7 @@ class RefboxServer:
             return
         if self.settings.time_mode == "realtime" and in_play:
             self._advance_realtime()
-        response = self.game.handle_request(client.team, message)
+        response = self._handle_safely(client.team, message)
         if response is not None:
             client.send(response)
         if self.settings.time_mode == "realtime":
@@ -599,7 +746,7 @@ class RefboxServer:
     def _sync(self, client: Client, request_id: Any, params: Any) -> None:
         until = params.get("until") if isinstance(params, dict) else None
         if until is not None and not is_number(until):
-            client.send(msg.error(request_id, msg.INVALID_PARAMS, "until must be a game time"))
+            self._refuse(client, request_id, msg.INVALID_PARAMS, "until must be a game time")
             return
         client.sync_until = float(until) if until is not None else -1.0
         client.missed = 0
@@ -607,6 +754,22 @@ class RefboxServer:
         client.synced.set()
         if request_id is not None:
             client.send(msg.result(request_id, {"game_time": round(self.game.now, 3)}))
+
+    def _handle_safely(self, team: Team, request: dict[str, Any]) -> dict[str, Any] | None:
+        """`Game.handle_request`, with anything it raises turned into this request's
+        INTERNAL_ERROR (the referee catches its own failures; this is the last guard)."""
+        try:
+            return self.game.handle_request(team, request)
+        except Exception:
+            if "handle" not in self._failures_logged:
+                self._failures_logged.add("handle")
+                log.exception("internal error applying a request of %s", team)
+            else:
+                log.warning("internal error applying a request of %s again", team)
+            request_id = request.get("id")
+            if request_id is None:
+                return None
+            return msg.error(request_id, msg.INTERNAL_ERROR, "internal error; the game goes on")
 
     def _client_gone(self, client: Client) -> None:
         team = client.team
@@ -622,3 +785,14 @@ class RefboxServer:
             self.game.log_event(
                 "agent_status", team=str(team), status=str(record.status), message=record.message
             )
+
+
+def _same_key(given: Any, expected: str) -> bool:
+    """Compare a key from a hello in constant time; anything but a string is wrong."""
+    return isinstance(given, str) and hmac.compare_digest(given.encode(), expected.encode())
+
+
+def _worth_logging(count: int) -> bool:
+    """Log the first few of a repeated event, then every thousandth: a flood of
+    connections must not flood the log."""
+    return count <= 5 or count % 1000 == 0

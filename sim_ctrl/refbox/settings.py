@@ -61,8 +61,27 @@ class RefboxSettings:
     """Requests per wall second a client may send on average (token bucket)."""
     rate_burst: float = 5000.0
     """Requests a client may send at once before the rate limit applies."""
+    team_rate_limit: float = 4000.0
+    """Requests per wall second all connections of one team may send together on
+    average: more connections do not buy a team more requests."""
+    team_rate_burst: float = 10000.0
+    """Requests one team's connections may send at once before team_rate_limit applies."""
     control_key: str = ""
-    """Key a controller must present in hello; empty: any local controller may connect."""
+    """Key a controller must present in hello; empty: the refbox draws a random one
+    (printed on stderr, or written to control_key_file), so that no team's agent can
+    start the game or read the report as a controller."""
+    control_key_file: str = ""
+    """File the drawn controller key is written to (mode 0600) instead of stderr."""
+    hello_timeout: float = 10.0
+    """Wall seconds a new connection has to say hello before it is closed."""
+    max_pending_connections: int = 32
+    """Connections that have not said hello yet, at most; a new one closes the oldest,
+    so connections that never say hello cannot use up the file descriptors."""
+    failed_hellos_per_minute: float = 10.0
+    """Failed hellos (wrong key, team or role) one source address may make per minute;
+    after that each hello from it waits hello_throttle_delay before it is checked."""
+    hello_throttle_delay: float = 1.0
+    """Wall seconds a hello from a throttled source address waits."""
     rules: dict[str, Any] = field(default_factory=dict)
     """Overrides of the simulator's rules configuration."""
 
@@ -111,6 +130,21 @@ class RefboxSettings:
             raise ValueError("at least one team name is needed (team_cyan or team_magenta)")
         if self.max_skipped_steps < 1:
             raise ValueError("max_skipped_steps must be at least 1")
+        if self.max_pending_connections < 1:
+            raise ValueError("max_pending_connections must be at least 1")
+        for name in (
+            "rate_limit",
+            "rate_burst",
+            "team_rate_limit",
+            "team_rate_burst",
+            "hello_timeout",
+            "failed_hellos_per_minute",
+            "hello_throttle_delay",
+            "step_timeout",
+            "start_timeout",
+        ):
+            if not getattr(self, name) >= 0:  # also refuses NaN
+                raise ValueError(f"{name} must be a number >= 0")
         for name in ("robots_cyan", "robots_magenta"):
             if not 0 <= getattr(self, name) <= 3:
                 raise ValueError(f"{name} must be 0..3")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import traceback
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,10 +36,22 @@ from sim_ctrl.sim.navgraph import NavGraph
 from sim_ctrl.sim.orders import GameParameters, parameterize
 from sim_ctrl.sim.referee import Referee
 from sim_ctrl.sim.robots import Robot
-from sim_ctrl.sim.scoring import Product, Scoreboard, obstruction_entry, resolve_delivery
+from sim_ctrl.sim.scoring import (
+    Product,
+    Scoreboard,
+    obstruction_entry,
+    off_limits_entry,
+    resolve_delivery,
+)
 from sim_ctrl.sim.workpieces import Workpiece, WorkpieceFactory
 
 log = logging.getLogger(__name__)
+
+KEPT_REJECTIONS = 20
+"""Refused requests per team kept whole (message cut) as request_error events;
+the rest are only counted by error code in the team's agent record."""
+REJECTION_MESSAGE_CHARS = 200
+"""Longest error message a kept request_error event holds, characters."""
 
 
 @dataclass
@@ -136,8 +149,18 @@ class Game:
             for name, node in self.navgraph.nodes.items()
             if "mps" in node.properties or "entry" in node.properties
         }
+        self._node_owner: dict[str, Team] = {}
+        for name, node in self.navgraph.nodes.items():
+            props = node.properties
+            if "mps" in props and props["mps"] in self.machines:
+                self._node_owner[name] = self.machines[props["mps"]].team
+            elif props.get("entry") in ("CYAN", "MAGENTA"):
+                self._node_owner[name] = Team(props["entry"])
+            elif props.get("start") in ("CYAN", "MAGENTA"):
+                self._node_owner[name] = Team(props["start"])
 
         self.agents: dict[Team, AgentRecord] = {}
+        self.rejections: dict[Team, Counter[int]] = {team: Counter() for team in Team}
         self._outbox: dict[Team, list[dict[str, Any]]] = {team: [] for team in Team}
         self._dirty: dict[Team, set[str]] = {team: set() for team in Team}
         self.referee = Referee(self)
@@ -299,12 +322,8 @@ class Game:
             record = self.agents[team]
             record.errors += 1
             record.extra["dropped_requests"] = record.extra.get("dropped_requests", 0) + dropped
-            self.log_event(
-                "request_error",
-                team=str(team),
-                method="",
-                code=msg.RATE_LIMITED,
-                message=f"{dropped} requests over the limit of {limit} dropped",
+            self.rejected(
+                team, "", msg.RATE_LIMITED, f"{dropped} requests over the limit of {limit} dropped"
             )
             self._outbox[team].append(
                 msg.error(
@@ -323,6 +342,21 @@ class Game:
             if response is not None and "error" in response:
                 record.errors += 1
         return response
+
+    def rejected(self, team: Team, method: str, code: int, message: str) -> None:
+        """Record a refused request of `team`: counted by error code, and the
+        first KEPT_REJECTIONS as request_error events, the message cut (a team
+        cannot grow the report by sending nonsense)."""
+        counts = self.rejections[team]
+        counts[code] += 1
+        if counts.total() <= KEPT_REJECTIONS:
+            self.log_event(
+                "request_error",
+                team=str(team),
+                method=method[:60],
+                code=code,
+                message=message[:REJECTION_MESSAGE_CHARS],
+            )
 
     def send(self, team: Team, message: dict[str, Any]) -> None:
         if team in self.teams:
@@ -396,6 +430,20 @@ class Game:
             points, reason = obstruction_entry(machine.name)
             self.award(robot.team, points, reason)
 
+    def node_owner(self, node: str) -> Team | None:
+        """The team whose machine side or insertion area `node` is; None for the rest."""
+        return self._node_owner.get(node)
+
+    def off_limits(self, robot: Robot, skill: str, place: str, penalty: bool) -> None:
+        """A skill of `robot` aimed at the other team's `place` was refused;
+        take, put and feed cost the obstruction penalty (rules decisions)."""
+        self.log_event(
+            "off_limits", robot=robot.name, team=str(robot.team), skill=skill, place=place
+        )
+        if penalty:
+            points, reason = off_limits_entry(place, skill)
+            self.award(robot.team, points, reason)
+
     def is_exclusive(self, node: str) -> bool:
         return node in self._exclusive
 
@@ -440,4 +488,12 @@ class Game:
     def report(self) -> dict[str, Any]:
         from sim_ctrl.sim.report import build_report
 
+        for team, record in self.agents.items():
+            counts = self.rejections[team]
+            if counts:
+                record.extra["rejected"] = {
+                    "total": counts.total(),
+                    "by_code": {str(code): n for code, n in sorted(counts.items())},
+                    "kept": min(counts.total(), KEPT_REJECTIONS),
+                }
         return build_report(self)

@@ -11,10 +11,11 @@ ones.
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING, Any
 
 from sim_ctrl.protocol import messages as msg
-from sim_ctrl.protocol.messages import RequestError, is_number
+from sim_ctrl.protocol.messages import RequestError, is_number, short_repr
 from sim_ctrl.protocol.vocabulary import (
     BaseColor,
     CsOperation,
@@ -30,6 +31,8 @@ if TYPE_CHECKING:
     from sim_ctrl.sim.game import Game
     from sim_ctrl.sim.robots import Robot
 
+log = logging.getLogger(__name__)
+
 ORDER_BASE_COLORS = (BaseColor.RED, BaseColor.BLACK, BaseColor.SILVER)
 
 
@@ -39,7 +42,8 @@ def _enum_param(params: dict[str, Any], key: str, allowed: list[str]) -> str | N
         return None
     if not isinstance(value, str) or value.upper() not in allowed:
         raise RequestError(
-            msg.INVALID_PARAMS, f"{key} must be one of {', '.join(allowed)}, not {value!r}"
+            msg.INVALID_PARAMS,
+            f"{key} must be one of {', '.join(allowed)}, not {short_repr(value)}",
         )
     return value.upper()
 
@@ -47,6 +51,7 @@ def _enum_param(params: dict[str, Any], key: str, allowed: list[str]) -> str | N
 class Referee:
     def __init__(self, game: Game):
         self.game = game
+        self._failures_logged: set[tuple[str, str]] = set()
 
     # ---- greeting -------------------------------------------------------
     def hello(self, team: Team) -> dict[str, Any]:
@@ -93,33 +98,49 @@ class Referee:
 
     # ---- requests --------------------------------------------------------
     def handle(self, team: Team, request: Any) -> dict[str, Any] | None:
-        """Apply one request; return the response (None for a notification)."""
+        """Apply one request; return the response (None for a notification).
+
+        A refused request is recorded with `Game.rejected`; a failure of the
+        referee itself while handling it is that request's INTERNAL_ERROR.
+        """
         if not isinstance(request, dict) or not isinstance(request.get("method"), str):
-            request_id = request.get("id") if isinstance(request, dict) else None
+            raw_id = request.get("id") if isinstance(request, dict) else None
             text = "a request is an object with a method"
-            self.game.log_event(
-                "request_error", team=str(team), method="", code=msg.INVALID_REQUEST, message=text
-            )
-            return msg.error(request_id, msg.INVALID_REQUEST, text)
+            self.game.rejected(team, "", msg.INVALID_REQUEST, text)
+            return msg.error(raw_id if msg.valid_id(raw_id) else None, msg.INVALID_REQUEST, text)
         request_id = request.get("id")
+        if not msg.valid_id(request_id):
+            text = "id must be a string, a number or null"
+            self.game.rejected(team, str(request["method"])[:60], msg.INVALID_REQUEST, text)
+            return msg.error(None, msg.INVALID_REQUEST, text)
+        method = request["method"]
         params = request.get("params", {})
         try:
             if not isinstance(params, dict):
                 raise RequestError(msg.INVALID_PARAMS, "params must be an object")
-            handler = getattr(self, "_" + request["method"], None)
-            if request["method"] not in msg.REQUESTS or handler is None:
-                raise RequestError(msg.METHOD_NOT_FOUND, f"unknown method {request['method']!r}")
+            handler = getattr(self, "_" + method, None) if method in msg.REQUESTS else None
+            if handler is None:
+                raise RequestError(msg.METHOD_NOT_FOUND, f"unknown method {short_repr(method)}")
             value = handler(team, params)
         except RequestError as failure:
-            self.game.log_event(
-                "request_error",
-                team=str(team),
-                method=str(request["method"]),
-                code=failure.code,
-                message=failure.message,
-            )
+            self.game.rejected(team, method, failure.code, failure.message)
             return msg.error(request_id, failure.code, failure.message)
+        except Exception as error:  # a referee bug must not end the game
+            self._internal_error(team, method, error)
+            text = f"internal error while handling {method}; the game goes on"
+            self.game.rejected(team, method, msg.INTERNAL_ERROR, text)
+            return msg.error(request_id, msg.INTERNAL_ERROR, text)
         return None if request_id is None else msg.result(request_id, value)
+
+    def _internal_error(self, team: Team, method: str, error: Exception) -> None:
+        """Log a handler failure with its traceback the first time per method and
+        exception type, and as one line after that."""
+        key = (method, type(error).__name__)
+        if key in self._failures_logged:
+            log.warning("%s from %s: %s again", method, team, type(error).__name__)
+            return
+        self._failures_logged.add(key)
+        log.exception("internal error handling %s from %s", method, team)
 
     def _require_running(self) -> None:
         if not self.game.running:
@@ -129,7 +150,7 @@ class Referee:
         name = params.get("robot")
         robot = self.game.robots.get(name) if isinstance(name, str) else None
         if robot is None:
-            raise RequestError(msg.INVALID_PARAMS, f"unknown robot {name!r}")
+            raise RequestError(msg.INVALID_PARAMS, f"unknown robot {short_repr(name)}")
         if robot.team is not team:
             raise RequestError(msg.FORBIDDEN, f"{name} belongs to the other team")
         return robot
@@ -138,7 +159,7 @@ class Referee:
         name = params.get("machine")
         machine = self.game.machines.get(name) if isinstance(name, str) else None
         if machine is None:
-            raise RequestError(msg.INVALID_PARAMS, f"unknown machine {name!r}")
+            raise RequestError(msg.INVALID_PARAMS, f"unknown machine {short_repr(name)}")
         if machine.team is not team:
             # Rejected, no penalty (rules §3.2.3).
             raise RequestError(msg.FORBIDDEN, f"Prepare received for invalid machine {name}")
@@ -150,7 +171,7 @@ class Referee:
         gate = params.get("gate")
         if gate is not None and (not isinstance(gate, int) or isinstance(gate, bool) or gate < 0):
             raise RequestError(
-                msg.INVALID_PARAMS, f"gate must be a whole number >= 0, not {gate!r}"
+                msg.INVALID_PARAMS, f"gate must be a whole number >= 0, not {short_repr(gate)}"
             )
         for key, value in (
             ("side", side),

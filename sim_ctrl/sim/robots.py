@@ -7,6 +7,12 @@ the seed's skill strings. Durations are drawn from the rules configuration
 side (and a team's field entry) holds one robot at a time, of either team: a
 robot that finds it taken waits nearby and fails after a timeout. The `Game`
 is the robot's `RobotHost`.
+
+The other team's machines are off limits (rules decisions): a skill that
+would take from, put into or feed an opponent's machine is refused at once
+(FAILED) and costs the obstruction penalty; a `ppgoto` that would stop at an
+opponent's machine side or insertion area is refused without penalty. A
+failure message names only what the robot's own team may know.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from collections.abc import Generator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from sim_ctrl.protocol.messages import short_repr
 from sim_ctrl.protocol.vocabulary import MachineSide, ShelfSpot, SkillStatus, Team
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.engine import Engine, Process, Signal, Wait
@@ -39,6 +46,7 @@ class RobotHost(Protocol):
     config: RulesConfig
     navgraph: NavGraph
     machines: dict[str, Machine]
+    robots: dict[str, Robot]
 
     def is_exclusive(self, node: str) -> bool: ...
 
@@ -57,6 +65,10 @@ class RobotHost(Protocol):
     def workpiece_lost(self, piece: Workpiece, reason: str) -> None: ...
 
     def fed(self, robot: Robot, machine: Machine) -> None: ...
+
+    def node_owner(self, node: str) -> Team | None: ...
+
+    def off_limits(self, robot: Robot, skill: str, place: str, penalty: bool) -> None: ...
 
 
 @dataclass
@@ -154,15 +166,39 @@ class Robot:
     # ---- the skill process --------------------------------------------
     def _run(self, call: SkillCall, run: SkillRun) -> SkillBody:
         try:
+            self._check_off_limits(call)
             yield from self._dispatch(call)
         except SkillFailed as failure:
             status, message = SkillStatus.FAILED, str(failure)
+        except Exception:  # a simulator bug fails the skill, not the game
+            log.exception("skill %s of %s failed inside the simulator", call, self.name)
+            status, message = SkillStatus.FAILED, "internal error in the simulator"
         else:
             status, message = SkillStatus.FINAL, ""
         if self.skill is run and run.status is SkillStatus.RUNNING:
             self._process = None
             run.status, run.message = status, message
             self.host.skill_changed(self)
+
+    def _check_off_limits(self, call: SkillCall) -> None:
+        """Refuse a skill aimed at the other team's machines (rules decisions)."""
+        place = str(call.args.get("place", ""))
+        if call.name in ("get_product_from", "bring_product_to"):
+            machine = self.host.machines.get(place)
+            if machine is not None and machine.team is not self.team:
+                self.host.off_limits(self, call.name, machine.name, penalty=True)
+                raise SkillFailed(
+                    f"{machine.name} belongs to the other team: its machines are off limits "
+                    "(obstruction penalty)"
+                )
+        elif call.name == "ppgoto" and self._foreign(place):
+            self.host.off_limits(self, call.name, place, penalty=False)
+            raise SkillFailed(f"{place} belongs to the other team: robots may not stop there")
+
+    def _foreign(self, node: str) -> bool:
+        """A machine side or insertion node of the other team."""
+        owner = self.host.node_owner(node)
+        return owner is not None and owner is not self.team
 
     def _dispatch(self, call: SkillCall) -> SkillBody:
         args = call.args
@@ -199,7 +235,7 @@ class Robot:
         if place not in self.host.navgraph.nodes:
             if place in self.host.machines:
                 raise SkillFailed(f"unknown place {place!r}: use {place}-I or {place}-O")
-            raise SkillFailed(f"unknown place {place!r}")
+            raise SkillFailed(f"unknown place {short_repr(place)}")
         return place
 
     def _goto(self, goal: str) -> SkillBody:
@@ -236,9 +272,18 @@ class Robot:
         while self.host.occupant(node) not in (None, self.name):
             remaining = deadline - self.host.engine.now
             if remaining <= 0:
-                raise SkillFailed(f"{node} is occupied by {self.host.occupant(node)}")
+                raise SkillFailed(self._still_occupied(node))
             yield Wait(self.host.node_signal(node), remaining)
         self.host.claim(node, self)
+
+    def _still_occupied(self, node: str) -> str:
+        """Why a wait for `node` failed; names the occupant only if it is a teammate."""
+        waited = f"{self.host.config.place_wait_timeout:g} s"
+        occupant = self.host.occupant(node)
+        robot = self.host.robots.get(occupant) if occupant is not None else None
+        if robot is not None and robot.team is self.team:
+            return f"{node} stayed occupied by {occupant} for {waited}"
+        return f"{node} stayed occupied for {waited}"
 
     def _move(self, nodes: list[str], duration: float) -> SkillBody:
         graph = self.host.navgraph
@@ -271,10 +316,11 @@ class Robot:
         done = 1.0 if total <= 0 else (self.host.engine.now - drive.start) / total
         travelled = done * drive.lengths[-1]
         index = max(i for i, length in enumerate(drive.lengths) if length <= travelled + 1e-9)
-        # Never stop on a side or entry that someone else holds.
-        while index < len(drive.nodes) - 1 and self.host.occupant(drive.nodes[index]) not in (
-            None,
-            self.name,
+        # Never stop on a side or entry that someone else holds, nor at one of
+        # the other team's machines.
+        while index < len(drive.nodes) - 1 and (
+            self.host.occupant(drive.nodes[index]) not in (None, self.name)
+            or self._foreign(drive.nodes[index])
         ):
             index += 1
         node = drive.nodes[index]
@@ -290,7 +336,7 @@ class Robot:
     def _machine(self, place: str) -> Machine:
         machine = self.host.machines.get(place)
         if machine is None:
-            raise SkillFailed(f"unknown machine {place!r}")
+            raise SkillFailed(f"unknown machine {short_repr(place)}")
         return machine
 
     def _get_product(self, call: SkillCall) -> SkillBody:

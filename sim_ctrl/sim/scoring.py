@@ -302,6 +302,13 @@ def obstruction_entry(machine: str) -> tuple[int, str]:
     return OBSTRUCTION_POINTS, f"Obstruction: workpiece fed into opponent machine {machine}"
 
 
+def off_limits_entry(machine: str, skill: str) -> tuple[int, str]:
+    """The −20 for a team whose robot tried `skill` (take, put or feed) at the
+    opponent's machine `machine`: refused, and scored as an obstruction."""
+    action = "take from" if skill == "get_product_from" else "put into"
+    return OBSTRUCTION_POINTS, f"Obstruction: tried to {action} opponent machine {machine}"
+
+
 _REASON_KINDS: tuple[tuple[re.Pattern[str], str], ...] = (
     (re.compile(r"^(Mounted CC\d ring) of CC\d for order \d+$"), r"\1"),
     (re.compile(r"^(Mounted last ring for complexity C\d) order \d+$"), r"\1"),

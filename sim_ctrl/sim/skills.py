@@ -493,7 +493,10 @@ class _Arg:
         if self.kind == "number":
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise SkillArgumentError(problem, skill, key)
-            number = float(value)
+            try:
+                number = float(value)
+            except OverflowError:  # an integer literal of hundreds of digits
+                raise SkillArgumentError(problem, skill, key) from None
             if self.minimum is not None and number < self.minimum:
                 raise SkillArgumentError(problem, skill, key)
             if self.maximum is not None and number > self.maximum:

@@ -1,0 +1,346 @@
+"""Game integrity over real TCP: nothing one team sends can end the game,
+reach into the other team's machines, read the other team's state or take the
+controller role (issue: game integrity, items 1, 2, 3, 7, 8).
+
+Each test plays a whole (short) game against an in-process refbox
+(`refbox_helpers`) or the console scripts, with a reference agent for the
+other team, and checks the report at the end. The adversary is a
+`LineClient` scripted in the test, as kaggle-environments defines its
+misbehaving agents next to the tests.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import resource
+import socket
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from refbox_helpers import (
+    CYAN,
+    HOST,
+    MAGENTA,
+    SHORT_GAME,
+    WAIT,
+    LineClient,
+    RefboxThread,
+    free_port,
+    running_refbox,
+    wait_until,
+)
+
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.sim.report import validate_report
+
+BIN = Path(sys.executable).parent
+DRIVE_IN = 'drive_into_field{team="CYAN", wait=0.0}'
+
+
+def finish(box: RefboxThread, timeout: float = WAIT) -> dict[str, Any]:
+    report = box.join(timeout)
+    validate_report(report)
+    return report
+
+
+def code_of(message: dict[str, Any]) -> int | None:
+    error = message.get("error")
+    return error["code"] if isinstance(error, dict) else None
+
+
+def skill_end(client: LineClient, robot: str, skill_id: int) -> dict[str, Any]:
+    """The FINAL or FAILED status of one skill."""
+    found = client.wait_for(
+        lambda m: (
+            m.get("method") == "skill_status"
+            and m["params"]["robot"] == robot
+            and m["params"]["id"] == skill_id
+            and m["params"]["status"] in ("FINAL", "FAILED")
+        )
+    )
+    params: dict[str, Any] = found["params"]
+    return params
+
+
+def run_skill(client: LineClient, robot: str, skill: str) -> dict[str, Any]:
+    """Execute a skill on an autosyncing client; return its final status."""
+    started = client.result("exec_skill", {"robot": robot, "skill": skill})
+    return skill_end(client, robot, started["id"])
+
+
+# ---- item 1: one line voids a game --------------------------------------------------
+POISON_LINES: list[tuple[bytes, int]] = [
+    # (line, expected error code); every answer has id null
+    (b'{"method": "sync", "id": ' + b"[" * 970 + b"]" * 970 + b"}", msg.INVALID_REQUEST),
+    (b'{"method": "sync", "params": {"until": ' + b"9" * 5000 + b"}}", msg.PARSE_ERROR),
+    (b"[" * 30000, msg.PARSE_ERROR),
+    (b'{"method": "sync", "id": NaN}', msg.INVALID_REQUEST),
+    (b'{"method": "sync", "id": Infinity}', msg.INVALID_REQUEST),
+    (b'{"method": "sync", "id": {"a": 1}}', msg.INVALID_REQUEST),
+    (b'{"method": "sync", "id": 1e300}', msg.INVALID_REQUEST),
+    (b'{"method": "sync", "id": true}', msg.INVALID_REQUEST),
+    (b'{"method": "search_path", "params": ' + b"[" * 40 + b"]" * 40 + b"}", msg.INVALID_REQUEST),
+]
+
+
+def test_no_line_a_team_sends_ends_the_game_or_the_refbox(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+        cyan = box.client(CYAN, autosync=True)
+        box.agent("greedy", MAGENTA)
+        cyan.next_step()
+        huge = 'drive_into_field{team="CYAN", wait=' + "9" * 400 + "}"
+        overflow = cyan.call("exec_skill", {"robot": "C-R1", "skill": huge})
+        assert code_of(overflow) == msg.INVALID_PARAMS
+        assert "'wait' must be a number of seconds" in overflow["error"]["message"]
+        for line, code in POISON_LINES:
+            seen = len(cyan.messages)
+            cyan.send_raw(line + b"\n")
+            answer = cyan.wait_for(lambda m: code_of(m) is not None, start=seen)
+            assert (code_of(answer), answer["id"]) == (code, None), (line[:60], answer)
+        # A failure inside the referee is that request's error, logged once.
+        referee = box.server.game.referee
+
+        def broken(team: Any, params: Any) -> Any:
+            raise ZeroDivisionError("a bug")
+
+        referee._search_path = broken  # type: ignore[method-assign]
+        caplog.set_level(logging.WARNING)
+        for _ in range(3):
+            failed = cyan.call("search_path", {"from": "C-BS-I", "to": "C-DS-I"})
+            assert code_of(failed) == msg.INTERNAL_ERROR
+        # The connection still works, and so does the rest of the game.
+        assert cyan.result("get_pairwise_costs", {"nodes": ["C-BS-I", "C-DS-I"]})["costs"]
+        report = finish(box)
+    tracebacks = [r for r in caplog.records if r.exc_info and "search_path" in r.getMessage()]
+    assert len(tracebacks) == 1
+    assert report["game-time-end"] >= SHORT_GAME["production_time"]
+    assert {t: a["status"] for t, a in report["agents"].items()} == {"CYAN": "OK", "MAGENTA": "OK"}
+    rejected = report["agents"]["CYAN"]["rejected"]
+    assert rejected["by_code"][str(msg.INTERNAL_ERROR)] == 3
+    assert rejected["total"] == 1 + len(POISON_LINES) + 3
+    assert "rejected" not in report["agents"]["MAGENTA"]
+
+
+# ---- items 2 and 3: the other team's machines are off limits, and say nothing -----
+OFF_LIMITS = [
+    ('get_product_from{place="M-CS2", shelf="MIDDLE"}', True),
+    ('get_product_from{place="M-BS", side="output"}', True),
+    ('bring_product_to{place="M-RS1", side="input", slide=true}', True),
+    ('bring_product_to{place="M-DS", side="input"}', True),
+    ('ppgoto{place="M-BS-O"}', False),
+    ('ppgoto{place="M-CS1-I"}', False),
+    ('ppgoto{place="M-DS-I"}', False),
+    ('ppgoto{place="M-ins-in"}', False),
+]
+
+
+def test_the_other_teams_machines_are_off_limits_and_refusals_reveal_nothing() -> None:
+    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+        cyan = box.client(CYAN, autosync=True)
+        box.agent("greedy", MAGENTA)
+        cyan.next_step()
+        assert run_skill(cyan, "C-R1", DRIVE_IN)["status"] == "FINAL"
+        refusals = [run_skill(cyan, "C-R1", skill) for skill, _ in OFF_LIMITS]
+        # Its own machines still work: a base from its own base station side.
+        own = run_skill(cyan, "C-R1", 'ppgoto{place="C-BS-O"}')
+        report = finish(box)
+    assert own["status"] == "FINAL"
+    for (skill, _), refusal in zip(OFF_LIMITS, refusals, strict=True):
+        assert refusal["status"] == "FAILED", skill
+        assert "other team" in refusal["message"], refusal
+    penalties = [p for p in report["points"] if p["reason"].startswith("Obstruction: tried to")]
+    assert [p["team"] for p in penalties] == ["CYAN"] * sum(paid for _, paid in OFF_LIMITS)
+    assert {p["points"] for p in penalties} == {-20}
+    refused = [e for e in report["events"] if e["type"] == "off_limits"]
+    assert [e["place"] for e in refused] == [
+        "M-CS2",
+        "M-BS",
+        "M-RS1",
+        "M-DS",
+        "M-BS-O",
+        "M-CS1-I",
+        "M-DS-I",
+        "M-ins-in",
+    ]
+    assert {e["team"] for e in refused} == {"CYAN"}
+    drives = [e for e in report["events"] if e["type"] == "drive" and e["robot"].startswith("C-")]
+    assert not [e for e in drives if e["path"][-1].startswith("M-")]
+    # Nothing CYAN heard names a MAGENTA robot or tells the state of a MAGENTA machine.
+    heard = json.dumps(cyan.messages)
+    for secret in ("M-R1", "M-R2", "M-R3", "is empty", "occupied by M"):
+        assert secret not in heard, secret
+    assert report["agents"]["MAGENTA"]["status"] == "OK"
+
+
+# ---- item 7: the controller role needs a key -------------------------------------------
+def test_a_refbox_without_a_key_draws_one_and_refuses_a_controller_without_it() -> None:
+    with running_refbox(control_key="", rules=SHORT_GAME, start_timeout=WAIT) as box:
+        key = box.server.control_key
+        assert len(key) == 32 and int(key, 16) >= 0
+        for attempt in ({"role": "controller"}, {"role": "controller", "key": ""}):
+            intruder = box.client()
+            refused = intruder.call("hello", attempt)
+            assert code_of(refused) == msg.FORBIDDEN
+            assert intruder.wait_closed()
+        assert box.running and box.server.game.phase == "PRE_GAME"
+        watcher = box.client()
+        assert watcher.hello(role="controller", key=key)["phase"] == "PRE_GAME"
+        box.agent("greedy", CYAN)
+        box.agent("idle", MAGENTA)
+        over = watcher.wait_for(lambda m: m.get("method") == "game_over")
+        report = finish(box)
+    assert over["params"]["report"] == report
+    assert {t: a["status"] for t, a in report["agents"].items()} == {"CYAN": "OK", "MAGENTA": "OK"}
+
+
+def test_rcll_refbox_writes_its_drawn_key_to_a_file_that_run_game_uses(tmp_path: Path) -> None:
+    port = str(free_port())
+    key_file = tmp_path / "control.key"
+    refbox = [BIN / "rcll-refbox", "--team-cyan", "A", "--key-cyan", "ka", "--port", port]
+    refbox += ["--start", "manual", "--rule", "production_time=20", "--control-key-file", key_file]
+    agent = [BIN / "rcll-agent", "greedy", "--team", "A", "--color", "CYAN", "--key", "ka"]
+    agent += ["--port", port, "--connect-timeout", "20"]
+    with subprocess.Popen(
+        [str(a) for a in refbox], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    ) as box:
+        try:
+            wait_until(lambda: key_file.exists() and key_file.read_text().strip(), what="the key")
+            assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
+            key = key_file.read_text().strip()
+            with subprocess.Popen(
+                [str(a) for a in agent], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+            ) as cyan:
+                wrong = _run_game(port, "not-the-key")
+                assert wrong.returncode == 1 and "wrong controller key" in wrong.stderr
+                played = _run_game(port, key)
+                cyan.wait(timeout=WAIT)
+            out, err = box.communicate(timeout=WAIT)
+        finally:
+            box.kill()
+    assert played.returncode == 0, played.stderr
+    assert box.returncode == 0, err
+    assert key not in err  # written to the file, not to the log
+    assert json.loads(played.stdout.strip().splitlines()[-1]) == json.loads(out.splitlines()[-1])
+
+
+def _run_game(port: str, key: str) -> subprocess.CompletedProcess[str]:
+    command = [str(BIN / "run-game"), "--port", port, "--start-timeout", "10"]
+    env = {**os.environ, "RCLL_REFBOX_CONTROL_KEY": key}
+    return subprocess.run(command, capture_output=True, text=True, timeout=30, env=env, check=False)
+
+
+# ---- item 8: connections before hello ----------------------------------------------------
+def test_a_connection_that_never_says_hello_is_closed_after_the_hello_timeout() -> None:
+    with running_refbox(rules=SHORT_GAME, hello_timeout=0.3, start_timeout=WAIT) as box:
+        silent = LineClient(box.port)
+        box.clients.append(silent)
+        assert silent.wait_closed()
+        (notice,) = silent.errors()
+        assert "no hello within 0.3 s" in notice["message"]
+        box.agent("greedy", CYAN)
+        box.agent("idle", MAGENTA)
+        report = finish(box)
+    assert {t: a["status"] for t, a in report["agents"].items()} == {"CYAN": "OK", "MAGENTA": "OK"}
+
+
+def test_failed_hellos_from_one_address_are_throttled_but_the_right_key_gets_in() -> None:
+    with running_refbox(
+        rules=SHORT_GAME, failed_hellos_per_minute=2, hello_throttle_delay=0.2, start_timeout=WAIT
+    ) as box:
+        for _ in range(4):
+            guess = box.client()
+            assert code_of(guess.call("hello", {**MAGENTA, "key": "guess"})) == msg.FORBIDDEN
+        assert box.server.hello_throttle.delayed >= 1
+        box.agent("greedy", CYAN)
+        box.agent("idle", MAGENTA)  # the right key: delayed, not refused
+        report = finish(box)
+    assert {t: a["status"] for t, a in report["agents"].items()} == {"CYAN": "OK", "MAGENTA": "OK"}
+
+
+def _limit_files(limit: int) -> None:
+    resource.setrlimit(resource.RLIMIT_NOFILE, (limit, limit))
+
+
+@pytest.mark.parametrize("pending", [16, 1000])
+def test_hundreds_of_silent_connections_under_a_low_file_limit_cannot_stop_a_game(
+    tmp_path: Path, pending: int
+) -> None:
+    # 16: the cap closes the oldest silent connection; 1000 (more than the 64
+    # descriptors allowed): accept fails with EMFILE until hello timeouts free some.
+    port = str(free_port())
+    refbox = [BIN / "rcll-refbox", "--team-cyan", "A", "--key-cyan", "ka", "--team-magenta", "B"]
+    refbox += ["--key-magenta", "kb", "--port", port, "--control-key", "kc"]
+    refbox += ["--rule", "production_time=30", "--start-timeout", "40", "--hello-timeout", "1"]
+    refbox += ["--max-pending-connections", str(pending)]
+    stderr_file = tmp_path / "refbox.err"
+    with (
+        stderr_file.open("w") as stderr,
+        subprocess.Popen(
+            [str(a) for a in refbox],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
+            preexec_fn=lambda: _limit_files(64),
+        ) as box,
+    ):
+        silent: list[socket.socket] = []
+        try:
+            wait_until(lambda: _listening(int(port)), what="the refbox")
+            for _ in range(300):
+                sock = socket.socket()
+                sock.setblocking(False)
+                sock.connect_ex((HOST, int(port)))
+                silent.append(sock)
+            agents = [
+                subprocess.Popen(
+                    [
+                        str(BIN / "rcll-agent"),
+                        name,
+                        "--team",
+                        team,
+                        "--color",
+                        color,
+                        "--key",
+                        key,
+                        "--port",
+                        port,
+                        "--connect-timeout",
+                        "30",
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+                for name, team, color, key in (
+                    ("greedy", "A", "CYAN", "ka"),
+                    ("idle", "B", "MAGENTA", "kb"),
+                )
+            ]
+            out, _ = box.communicate(timeout=60)
+            for agent in agents:
+                agent.wait(timeout=WAIT)
+        finally:
+            for sock in silent:
+                sock.close()
+            box.kill()
+    assert box.returncode == 0, stderr_file.read_text()[-2000:]
+    report = json.loads(out.strip().splitlines()[-1])
+    assert {t: a["status"] for t, a in report["agents"].items()} == {"CYAN": "OK", "MAGENTA": "OK"}
+    assert stderr_file.stat().st_size < 64 * 1024
+
+
+def _listening(port: int) -> bool:
+    try:
+        with socket.create_connection((HOST, port), timeout=0.2):
+            return True
+    except OSError:
+        time.sleep(0.05)
+        return False
