@@ -348,3 +348,33 @@ def test_the_readme_shows_no_placeholder_brackets_in_commands() -> None:
     for line in commands:
         code = line.split("#")[0]
         assert "[" not in code, f"a placeholder in a command to paste: {line}"
+
+
+# ---- JSON output -------------------------------------------------------------------------
+def test_json_output_of_create_play_and_run(tmp_path: Path) -> None:
+    from sim_ctrl.cli.create import create_tournament_app
+    from sim_ctrl.cli.run import run_sim_jobs_app
+
+    db = f"sqlite:///{tmp_path / 'jobs.sqlite'}"
+    made = runner.invoke(
+        create_tournament_app,
+        ["-t", "Cup", "--seed", "1", "--db", db, "--format", "json", "greedy", "idle"],
+    )
+    assert made.exit_code == 0, made.output
+    doc = json.loads(made.stdout)
+    assert doc["tournament"] == "Cup" and len(doc["jobs"]) == 2 and not doc["dry_run"]
+    one = runner.invoke(
+        create_sim_job_app,
+        ["--team-cyan", "idle", "-t", "Cup", "--db", db, "--format", "json", "--dry-run"],
+    )
+    assert one.exit_code == 0, one.output
+    assert json.loads(one.stdout)["jobs"][0]["name"] == "Cup:000003:idle"
+    runner.invoke(results_cli.cancel_jobs_app, ["-t", "Cup", "--db", db])
+    ran = runner.invoke(run_sim_jobs_app, ["--db", db, "--format", "json", "--no-progress"])
+    assert ran.exit_code == 0, ran.output
+    summary = json.loads(ran.stdout)
+    assert summary["completed"] == 0 and summary["games_per_hour"] is None
+    played = runner.invoke(sim_ctrl_app, ["play", *SHORT, "--format", "json"])
+    assert played.exit_code == 0, played.output
+    game = json.loads(played.stdout)
+    assert game["teams"] == ["greedy", "idle"] and set(game["agents"]) == {"CYAN", "MAGENTA"}

@@ -8,12 +8,12 @@ refused (wrong team, colour or key).
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated
 
 import typer
 
 from sim_ctrl.agents import AGENTS, make_agent
+from sim_ctrl.cli.app import command_app, documented, run, say
 from sim_ctrl.cli.options import waiting_notice
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import ProtocolError, run_agent
@@ -23,10 +23,55 @@ EXIT_UNREACHABLE = 1
 EXIT_REFUSED = 3
 
 
+ROBOTS = [f"{c}-R{n}" for c in "CM" for n in (1, 2, 3)]
+
+
+@documented(
+    exit_codes={
+        0: "the game was played",
+        1: "the refbox could not be reached within --connect-timeout",
+        2: "bad input: an unknown agent, colour, role or robot",
+        3: "the refbox refused the hello (wrong team name, colour or key)",
+    },
+    examples=[
+        "rcll-agent greedy --team-cyan Alpha --key ka --port 4444",
+        "rcll-agent pddl --team Beta --color MAGENTA --key kb",
+        "rcll-agent greedy --team-cyan Alpha --role robot --robot C-R2",
+    ],
+    notes="The team is --team-cyan NAME or --team-magenta NAME, or --team NAME with "
+    "--color CYAN|MAGENTA (the spelling of the team fragments' pods).",
+)
 def agent(
-    name: Annotated[str, typer.Argument(help=f"Reference agent: {', '.join(sorted(AGENTS))}.")],
-    team: Annotated[str, typer.Option(help="Team name, as the refbox knows it.")],
-    color: Annotated[str, typer.Option(help="CYAN or MAGENTA.")],
+    name: Annotated[
+        str,
+        typer.Argument(
+            metavar="AGENT",
+            help=f"The reference agent to play: [{'|'.join(sorted(AGENTS))}].",
+            autocompletion=lambda: sorted(AGENTS),
+            show_default=False,
+        ),
+    ],
+    team_cyan: Annotated[
+        str | None,
+        typer.Option("--team-cyan", help="Play CYAN as this team.", show_default=False),
+    ] = None,
+    team_magenta: Annotated[
+        str | None,
+        typer.Option("--team-magenta", help="Play MAGENTA as this team.", show_default=False),
+    ] = None,
+    team: Annotated[
+        str | None,
+        typer.Option(help="Team name, as the refbox knows it (with --color).", show_default=False),
+    ] = None,
+    color: Annotated[
+        str | None,
+        typer.Option(
+            metavar="[CYAN|MAGENTA]",
+            help="The team's colour (with --team).",
+            autocompletion=lambda: ["CYAN", "MAGENTA"],
+            show_default=False,
+        ),
+    ] = None,
     key: Annotated[str, typer.Option(help="The team's crypto key.")] = DEFAULT_KEY,
     host: Annotated[str, typer.Option(envvar="RCLL_REFBOX_HOST", help="Refbox host.")] = (
         "127.0.0.1"
@@ -34,21 +79,40 @@ def agent(
     port: Annotated[int, typer.Option(envvar="RCLL_REFBOX_PORT", help="Refbox port.")] = (
         DEFAULT_PORT
     ),
-    role: Annotated[str, typer.Option(help="central (all robots) or robot (one).")] = "central",
-    robot: Annotated[str, typer.Option(help="With --role robot: C-R1 ... M-R3.")] = "",
+    role: Annotated[
+        str,
+        typer.Option(
+            metavar="[central|robot]",
+            help="central: drive all the team's robots; robot: one (--robot).",
+            autocompletion=lambda: ["central", "robot"],
+        ),
+    ] = "central",
+    robot: Annotated[
+        str,
+        typer.Option(
+            metavar=f"[{'|'.join(ROBOTS)}]",
+            help="With --role robot: the robot to drive.",
+            autocompletion=lambda: ROBOTS,
+            show_default=False,
+        ),
+    ] = "",
     connect_timeout: Annotated[
         float, typer.Option(help="Wall seconds to keep trying to reach the refbox.")
     ] = 30.0,
 ) -> None:
     """Play one game with a reference agent against a refbox over TCP."""
     watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
-    color = color.upper()
-    if color not in ("CYAN", "MAGENTA"):
-        raise typer.BadParameter("must be CYAN or MAGENTA", param_hint="--color")
+    team, color = _team_and_color(team_cyan, team_magenta, team, color)
     if name not in AGENTS:
         raise typer.BadParameter(
             f"unknown agent {name!r}; choose one of: {', '.join(sorted(AGENTS))}",
-            param_hint="NAME",
+            param_hint="AGENT",
+        )
+    if role not in ("central", "robot"):
+        raise typer.BadParameter(f"{role!r} is not central or robot", param_hint="--role")
+    if role == "robot" and robot not in ROBOTS:
+        raise typer.BadParameter(
+            f"--role robot needs --robot, one of {', '.join(ROBOTS)}", param_hint="--robot"
         )
     try:
         summary = run_agent(
@@ -69,13 +133,37 @@ def agent(
     except OSError as error:
         typer.echo(f"rcll-agent: cannot reach the refbox at {host}:{port}: {error}", err=True)
         raise typer.Exit(EXIT_UNREACHABLE) from error
-    typer.echo(
+    say(
         f"rcll-agent {name} ({team}, {color}): game over at {summary.last_game_time:.0f} s, "
         f"{summary.steps} steps, {summary.requests} requests, {summary.errors} errors"
     )
 
 
+def _team_and_color(
+    team_cyan: str | None, team_magenta: str | None, team: str | None, color: str | None
+) -> tuple[str, str]:
+    """The team name and colour from --team-cyan / --team-magenta or --team --color."""
+    given = [(n, c) for n, c in ((team_cyan, "CYAN"), (team_magenta, "MAGENTA")) if n is not None]
+    if len(given) > 1 or (given and (team is not None or color is not None)):
+        raise typer.BadParameter(
+            "name the team once: --team-cyan NAME, --team-magenta NAME or --team NAME --color C",
+            param_hint="--team-cyan",
+        )
+    if given:
+        return given[0]
+    if team is None or color is None:
+        raise typer.BadParameter(
+            "name the team: --team-cyan NAME, --team-magenta NAME or --team NAME --color C",
+            param_hint="--team-cyan",
+        )
+    if color.upper() not in ("CYAN", "MAGENTA"):
+        raise typer.BadParameter(f"{color!r} is not CYAN or MAGENTA", param_hint="--color")
+    return team, color.upper()
+
+
+agent_app = command_app(agent, "rcll-agent")
+
+
 def main() -> None:
     """Console script `rcll-agent`."""
-    logging.basicConfig(level=logging.WARNING, format="rcll-agent %(levelname)s: %(message)s")
-    typer.run(agent)
+    run(agent_app, "rcll-agent")

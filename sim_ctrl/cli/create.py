@@ -14,15 +14,24 @@ tournament, bad store URL: nothing was stored);
 
 from __future__ import annotations
 
+import json
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from sim_ctrl.cli.options import DbOption, TemplatesOption, resolve_db, resolve_templates
+from sim_ctrl.cli.app import command_app, documented, run, say
+from sim_ctrl.cli.options import (
+    DbOption,
+    FormatOption,
+    OutputFormat,
+    TemplatesOption,
+    resolve_db,
+    resolve_templates,
+)
 from sim_ctrl.errors import PermanentError, SimCtrlError, TemplateError
 from sim_ctrl.jobs import tournament as jobs
 from sim_ctrl.jobs.model import Job
@@ -55,23 +64,58 @@ DryRunOption = Annotated[
 
 
 # ---- the commands ------------------------------------------------------------------
+TeamCyanOption = Annotated[
+    str | None,
+    typer.Option(
+        "--team-cyan", "--cyan", help="Cyan team (a team-<NAME>.j2 fragment).", show_default=False
+    ),
+]
+TeamMagentaOption = Annotated[
+    str,
+    typer.Option("--team-magenta", "--magenta", help="Magenta team; none for a single-team game."),
+]
+
+
+def _one_tournament(positional: str | None, option: str | None) -> str:
+    """TOURNAMENT or --tournament/-t: one of them, or both the same."""
+    chosen = option or positional
+    if not chosen or (option and positional and option != positional):
+        raise typer.BadParameter(
+            "name one tournament (TOURNAMENT or --tournament)", param_hint="TOURNAMENT"
+        )
+    return chosen
+
+
+@documented(
+    exit_codes={
+        0: "created (or checked, with --dry-run)",
+        1: "the store failed",
+        2: "bad input: unknown team, template error, a tournament that does not exist "
+        "without --new, bad store URL; nothing was stored",
+    },
+    examples=[
+        "create-sim-job --team-cyan greedy --team-magenta pddl --new TestGame",
+        "create-sim-job --team-cyan greedy --team-magenta none --seed 7 --debug --dry-run Cup",
+    ],
+)
 def create_sim_job(
-    tournament: Annotated[
-        str,
+    tournament_arg: Annotated[
+        str | None,
         typer.Argument(
             metavar="TOURNAMENT",
-            help="Tournament the game belongs to (keep test games apart from real "
-            "tournaments); an existing one gets one more game.",
+            help="Tournament the game belongs to (or --tournament; keep test games apart "
+            "from real tournaments); an existing one gets one more game.",
             show_default=False,
         ),
-    ],
-    team_cyan: Annotated[
-        str, typer.Option("--team-cyan", help="Cyan team (a team-<NAME>.j2 fragment).")
-    ],
-    team_magenta: Annotated[
-        str,
-        typer.Option("--team-magenta", help="Magenta team; 'none' for a single-team game."),
-    ] = NO_TEAM,
+    ] = None,
+    team_cyan: TeamCyanOption = None,
+    team_magenta: TeamMagentaOption = NO_TEAM,
+    tournament: Annotated[
+        str | None,
+        typer.Option(
+            "--tournament", "-t", help="The tournament (or TOURNAMENT).", show_default=False
+        ),
+    ] = None,
     template: TemplateFileOption = PARAMETER_TEMPLATE,
     seed: Annotated[
         int | None,
@@ -85,36 +129,58 @@ def create_sim_job(
             "--new", help="Start TOURNAMENT if it does not exist (a typo is refused without it)."
         ),
     ] = False,
+    output: FormatOption = OutputFormat.TABLE,
     db: DbOption = None,
     templates: TemplatesOption = None,
 ) -> None:
     """Create one game job and print its name (T:000001:A-vs-B)."""
+    chosen = _one_tournament(tournament_arg, tournament)
+    if team_cyan is None:
+        raise typer.BadParameter("the cyan team is needed", param_hint="--team-cyan")
     with _errors("create-sim-job"):
         renderer, name = _renderer(template, templates)  # before the store: nothing created
         with _store(db) as store:
-            if not new and not store.tournament_exists(tournament):
+            if not new and not store.tournament_exists(chosen):
                 known = ", ".join(store.tournaments()) or "none yet"
                 raise JobInputError(
-                    f"no tournament {tournament!r} (tournaments: {known}); "
+                    f"no tournament {chosen!r} (tournaments: {known}); "
                     "pass --new to start it, or fix the name"
                 )
             job = jobs.create_sim_job(
                 store,
                 renderer,
-                tournament,
+                chosen,
                 team_cyan,
                 team_magenta,
                 seed=seed,
                 dry_run=dry_run,
                 template=name,
             )
+            if output is OutputFormat.JSON:
+                typer.echo(
+                    json.dumps({"dry_run": dry_run, "jobs": [_job_doc(job, debug)]}, indent=1)
+                )
+                return
             if debug:
                 _print_parameters([job])
             typer.echo(job.name)
             if dry_run:
-                typer.echo("dry run: nothing stored", err=True)
+                say("dry run: nothing stored", err=True)
 
 
+@documented(
+    exit_codes={
+        0: "created (or checked, with --dry-run)",
+        1: "the store failed",
+        2: "bad input: unknown team, template error, the tournament exists already, "
+        "bad store URL; nothing was stored",
+    },
+    examples=[
+        "create-tournament --name Cup --iterations 2 greedy pddl idle",
+        "create-tournament -t Cup --seed 3 --time-per-game 1 --num-concurrent-games 2 "
+        "--dry-run greedy idle",
+    ],
+)
 def create_tournament(
     teams: Annotated[
         list[str],
@@ -124,7 +190,16 @@ def create_tournament(
             show_default=False,
         ),
     ],
-    name: Annotated[str, typer.Option("--name", help="Tournament name (must be new).")],
+    name: Annotated[
+        str,
+        typer.Option(
+            "--name",
+            "--tournament",
+            "-t",
+            help="Tournament name (must be new).",
+            show_default=False,
+        ),
+    ],
     iterations: Annotated[
         int, typer.Option("--iterations", min=1, help="Rounds: each pairing plays twice a round.")
     ] = 1,
@@ -140,7 +215,9 @@ def create_tournament(
     time_per_game: Annotated[
         float | None,
         typer.Option(
-            "--time-per-game", min=0.001, help="Minutes per game: print an estimated duration."
+            "--time-per-game",
+            min=0.001,
+            help="Minutes per game: print an estimated duration (default: no estimate).",
         ),
     ] = None,
     num_concurrent_games: Annotated[
@@ -150,6 +227,7 @@ def create_tournament(
     template: TemplateFileOption = PARAMETER_TEMPLATE,
     debug: DebugOption = False,
     dry_run: DryRunOption = False,
+    output: FormatOption = OutputFormat.TABLE,
     db: DbOption = None,
     templates: TemplatesOption = None,
 ) -> None:
@@ -173,6 +251,20 @@ def create_tournament(
                 dry_run=dry_run,
                 template=template_name,
             )
+            minutes = (
+                None
+                if time_per_game is None
+                else jobs.estimate_duration(len(created), time_per_game, num_concurrent_games)
+            )
+            if output is OutputFormat.JSON:
+                doc = {
+                    "tournament": name,
+                    "dry_run": dry_run,
+                    "jobs": [_job_doc(job, debug) for job in created],
+                    "estimated_minutes": minutes,
+                }
+                typer.echo(json.dumps(doc, indent=1))
+                return
             if debug:
                 _print_parameters(created)
             verb = "would create" if dry_run else "created"
@@ -180,16 +272,23 @@ def create_tournament(
                 f"{verb} {len(created)} jobs in tournament {name}: "
                 f"{created[0].name} … {created[-1].name}"
             )
-            if time_per_game is not None:
-                minutes = jobs.estimate_duration(len(created), time_per_game, num_concurrent_games)
-                typer.echo(
+            if minutes is not None:
+                say(
                     f"estimated duration: {_duration(minutes)} ({len(created)} games of "
                     f"{time_per_game:g} min, {num_concurrent_games} at a time)"
                 )
             if dry_run:
-                typer.echo("dry run: nothing stored", err=True)
+                say("dry run: nothing stored", err=True)
 
 
+@documented(
+    exit_codes={
+        0: "updated, or nothing to update",
+        1: "the store failed",
+        2: "bad input: no such tournament, a template error; nothing was stored",
+    },
+    examples=["update-jobs Cup --dry-run", "update-jobs -t Cup"],
+)
 def update_jobs(
     tournament_arg: Annotated[
         str | None,
@@ -198,7 +297,13 @@ def update_jobs(
         ),
     ] = None,
     tournament: Annotated[
-        str | None, typer.Option("--tournament", help="Tournament whose pending jobs to update.")
+        str | None,
+        typer.Option(
+            "--tournament",
+            "-t",
+            help="Tournament whose pending jobs to update (or TOURNAMENT).",
+            show_default=False,
+        ),
     ] = None,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Show the differences, store nothing.")
@@ -211,9 +316,7 @@ def update_jobs(
 
     Manifest templates (*.yaml.j2) need no update: they are rendered when a job runs.
     """
-    chosen = tournament or tournament_arg
-    if not chosen or (tournament and tournament_arg and tournament != tournament_arg):
-        raise typer.BadParameter("name one tournament", param_hint="TOURNAMENT / --tournament")
+    chosen = _one_tournament(tournament_arg, tournament)
     with _errors("update-jobs"), _store(db) as store:
         renderer = TemplateRenderer(resolve_templates(templates))
         changes = jobs.update_jobs(store, renderer, chosen, dry_run=dry_run)
@@ -226,36 +329,39 @@ def update_jobs(
             typer.echo(f"{verb} {len(changes)} pending job(s) of {chosen}")
 
 
+def _job_doc(job: Job, debug: bool) -> dict[str, object]:
+    doc: dict[str, object] = {
+        "name": job.name,
+        "tournament": job.tournament,
+        "iteration": job.iteration,
+        "seed": job.seed,
+        "team_cyan": job.team_cyan,
+        "team_magenta": job.team_magenta,
+    }
+    if debug:
+        doc["parameter_document"] = job.params.parameter_doc_yaml
+    return doc
+
+
 # ---- console scripts -------------------------------------------------------------------
-def _app(command: Callable[..., None]) -> typer.Typer:
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-    app.command()(command)
-    return app
-
-
-create_sim_job_app = _app(create_sim_job)
-create_tournament_app = _app(create_tournament)
-update_jobs_app = _app(update_jobs)
-
-
-def _main(app: typer.Typer) -> None:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    app()
+create_sim_job_app = command_app(create_sim_job, "create-sim-job")
+create_tournament_app = command_app(create_tournament, "create-tournament")
+update_jobs_app = command_app(update_jobs, "update-jobs")
 
 
 def create_sim_job_main() -> None:
     """Console script `create-sim-job`."""
-    _main(create_sim_job_app)
+    run(create_sim_job_app, "create-sim-job")
 
 
 def create_tournament_main() -> None:
     """Console script `create-tournament`."""
-    _main(create_tournament_app)
+    run(create_tournament_app, "create-tournament")
 
 
 def update_jobs_main() -> None:
     """Console script `update-jobs`."""
-    _main(update_jobs_app)
+    run(update_jobs_app, "update-jobs")
 
 
 # ---- helpers -----------------------------------------------------------------------------

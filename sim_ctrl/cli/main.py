@@ -14,14 +14,22 @@ import logging
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.cli.agent import agent as agent_command
+from sim_ctrl.cli.app import documented, new_app, say, show_version
 from sim_ctrl.cli.create import create_sim_job, create_tournament, update_jobs
-from sim_ctrl.cli.options import check_output_file, parse_rules, write_report_file
+from sim_ctrl.cli.options import (
+    FormatOption,
+    OutputFormat,
+    RulesOption,
+    check_output_file,
+    parse_rules,
+    write_report_file,
+)
 from sim_ctrl.cli.refbox import refbox as refbox_command
 from sim_ctrl.cli.results import cancel_jobs, print_job_info, print_results, requeue_jobs
 from sim_ctrl.cli.run import run_sim_jobs
@@ -30,16 +38,25 @@ from sim_ctrl.cli.watch import watch as watch_command
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import summary_lines, validate_report
 
-app = typer.Typer(
+app = new_app(
+    name="sim-ctrl",
     help="sim_ctrl: RoboCup Logistics League games and tournaments, simulated.",
     no_args_is_help=True,
-    add_completion=False,
+    epilog="\b\nEvery command has -h/--help with its exit codes and examples, --version and "
+    "--quiet.\nExamples:\n  sim-ctrl play --team-cyan greedy --team-magenta idle\n"
+    "  sim-ctrl play --help",
 )
 
 
 @app.callback()
 def main(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", is_eager=True, callback=show_version, help="Print the version and exit."
+        ),
+    ] = False,
 ) -> None:
     logging.basicConfig(
         level=logging.DEBUG if verbose else logging.WARNING,
@@ -54,24 +71,51 @@ def _agent_option(value: str) -> str:
     return value
 
 
-@app.command()
+AGENT_CHOICES = "|".join([*sorted(AGENTS), "none"])
+
+
+@documented(
+    exit_codes={
+        0: "the game was played (and the report written)",
+        1: "the report could not be written (it is printed on stdout instead)",
+        2: "bad input: an unknown agent, a bad --rule, a --report folder that does not exist",
+    },
+    examples=[
+        "sim-ctrl play --seed 7 --team-cyan greedy --team-magenta idle --report game.json",
+        "sim-ctrl play --team-cyan pddl --team-magenta none --rule robot_speed=0.8",
+    ],
+)
 def play(
     seed: Annotated[int, typer.Option(help="Game seed: field, orders and every chance.")] = 1,
-    cyan: Annotated[str, typer.Option(help="Agent for CYAN.", callback=_agent_option)] = "greedy",
+    cyan: Annotated[
+        str,
+        typer.Option(
+            "--team-cyan",
+            "--cyan",
+            metavar=f"[{AGENT_CHOICES}]",
+            help="Agent playing CYAN (the team is named after it).",
+            callback=_agent_option,
+        ),
+    ] = "greedy",
     magenta: Annotated[
         str,
         typer.Option(
-            help="Agent for MAGENTA ('none' for a single-team game).", callback=_agent_option
+            "--team-magenta",
+            "--magenta",
+            metavar=f"[{AGENT_CHOICES}]",
+            help="Agent playing MAGENTA; none for a single-team game.",
+            callback=_agent_option,
         ),
     ] = "idle",
     robots: Annotated[int, typer.Option(min=0, max=3, help="Robots per team.")] = 3,
     report: Annotated[
-        Path | None, typer.Option(help="Write the JSON game report here ('-' for stdout).")
+        Path | None,
+        typer.Option(
+            help="Write the JSON game report to this file ('-' for stdout).", show_default=False
+        ),
     ] = None,
-    rule: Annotated[
-        list[str] | None,
-        typer.Option(help="Override a rules setting, e.g. --rule prepare_loss_probability=0."),
-    ] = None,
+    rule: RulesOption = None,
+    output: FormatOption = OutputFormat.TABLE,
 ) -> None:
     """Play one game with in-process agents; print the score and a summary."""
     config = parse_rules(rule or []).config
@@ -92,16 +136,36 @@ def play(
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
         return
-    for line in summary_lines(result):
-        typer.echo(line)
-    if report is not None:
-        if not write_report_file(report, json.dumps(result, indent=1) + "\n", "play"):
-            json.dump(result, sys.stdout)  # the game is not lost: print the report
-            sys.stdout.write("\n")
-            raise typer.Exit(1)
-        typer.echo(f"report written to {report}")
+    written = report is not None and write_report_file(
+        report, json.dumps(result, indent=1) + "\n", "play"
+    )
+    if output is OutputFormat.JSON:
+        typer.echo(json.dumps(game_summary(result, report if written else None), indent=1))
+    else:
+        for line in summary_lines(result):
+            say(line)
+        if written:
+            say(f"report written to {report}")
+    if report is not None and not written:
+        json.dump(result, sys.stdout)  # the game is not lost: print the report
+        sys.stdout.write("\n")
+        raise typer.Exit(1)
 
 
+def game_summary(report: dict[str, Any], path: Path | None) -> dict[str, Any]:
+    """What `play --format json` prints: the result of the game, not its event log."""
+    keys = ("seed", "teams", "winner", "overtime", "total-points", "game-points", "game-time-end")
+    summary: dict[str, Any] = {key: report[key] for key in keys}
+    summary["agents"] = {
+        colour: {"agent": agent["agent"], "status": agent["status"]}
+        for colour, agent in report["agents"].items()
+    }
+    summary["deliveries"] = len(report["deliveries"])
+    summary["report"] = str(path) if path is not None else None
+    return summary
+
+
+app.command("play")(play)
 app.command("refbox")(refbox_command)
 app.command("agent")(agent_command)
 app.command("run-game")(run_game_command)

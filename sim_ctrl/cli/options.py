@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -39,6 +40,13 @@ def parse_rules(settings: list[str]) -> ParsedRules:
             overrides[key.strip()] = json.loads(raw)
         except json.JSONDecodeError:
             overrides[key.strip()] = raw
+    names = [f.name for f in fields(RulesConfig) if f.name != "extra"]
+    unknown = sorted(set(overrides) - set(names))
+    if unknown:
+        raise typer.BadParameter(
+            f"unknown rules setting(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}",
+            param_hint="--rule",
+        )
     try:
         return ParsedRules(RulesConfig.from_dict(overrides), overrides)
     except (TypeError, ValueError) as error:
@@ -48,7 +56,33 @@ def parse_rules(settings: list[str]) -> ParsedRules:
 # ---- options shared by the tournament commands (STYLE rule 7) --------------
 # typer adds "[env var: X]" to the help of every option that has an envvar.
 def db_option_help() -> str:
-    return "Job store: sqlite:///path, a file path, or mongodb://host/db."
+    return (
+        "Job store: sqlite:///path, a file path, or mongodb://host/db "
+        "(default: jobs.sqlite in the user data folder)."
+    )
+
+
+class OutputFormat(StrEnum):
+    TABLE = "table"
+    JSON = "json"
+
+
+FormatOption = Annotated[
+    OutputFormat,
+    typer.Option(
+        "--format", help="table (plain text) or json (one JSON document).", case_sensitive=False
+    ),
+]
+RulesOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--rule",
+        metavar="KEY=VALUE",
+        help="Change a rules setting (repeatable), e.g. --rule prepare_loss_probability=0; "
+        "docs/rules.md lists them.",
+        show_default=False,
+    ),
+]
 
 
 DbOption = Annotated[
@@ -60,7 +94,7 @@ TemplatesOption = Annotated[
     typer.Option(
         "--templates",
         envvar=ENV_TEMPLATES,
-        help="Folder with game.yaml.j2 and team-*.j2.",
+        help="Folder with game.yaml.j2 and team-*.j2 (default: the shipped templates).",
         show_default=False,
     ),
 ]

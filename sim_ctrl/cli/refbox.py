@@ -21,7 +21,9 @@ from typing import Annotated, Any
 import typer
 import yaml
 
+from sim_ctrl.cli.app import command_app, documented, run
 from sim_ctrl.cli.options import (
+    RulesOption,
     check_output_file,
     parse_rules,
     write_report_file,
@@ -29,106 +31,159 @@ from sim_ctrl.cli.options import (
 )
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.refbox.server import RefboxServer
-from sim_ctrl.refbox.settings import RefboxSettings
+from sim_ctrl.refbox.settings import ENV_PREFIX, RefboxSettings
 
 log = logging.getLogger(__name__)
 
 
+def _default(name: str) -> str:
+    value = _DEFAULTS[name]
+    return repr(value) if value == "" else str(value)
+
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(RefboxSettings)}
+
+
+def _opt(name: str, help_text: str, **kwargs: Any) -> Any:
+    """An option whose default (RefboxSettings) and env var show in the help;
+    the value stays None unless given, so the environment and --config apply."""
+    env = f"{ENV_PREFIX}{name.upper()}"
+    return typer.Option(
+        f"--{name.replace('_', '-')}",
+        help=f"{help_text}  [env var: {env}]  [default: {_default(name)}]",
+        show_default=False,
+        **kwargs,
+    )
+
+
+@documented(
+    exit_codes={
+        0: "the game was played; its report is the last line of stdout (and in --report)",
+        1: "cannot listen on --host/--port, or the report file could not be written",
+        2: "bad settings (a flag, an RCLL_REFBOX_* variable or the --config file)",
+    },
+    examples=[
+        "rcll-refbox --team-cyan Alpha --key-cyan ka --team-magenta Beta --key-magenta kb "
+        "--seed 7 --report game.json",
+        "rcll-refbox --team-cyan Demo --time-mode realtime --time-scale 10 --start manual",
+    ],
+    notes="Settings: flags win over RCLL_REFBOX_<SETTING> environment variables, which win "
+    "over the YAML --config file (keys as the option names, rules: for --rule settings).",
+)
 def refbox(
-    team_cyan: Annotated[str | None, typer.Option(help="Cyan team name.")] = None,
-    key_cyan: Annotated[str | None, typer.Option(help="Cyan crypto key.")] = None,
+    team_cyan: Annotated[
+        str | None, _opt("team_cyan", "Cyan team name (empty: no cyan team).")
+    ] = None,
+    key_cyan: Annotated[str | None, _opt("key_cyan", "Cyan crypto key.")] = None,
     team_magenta: Annotated[
-        str | None, typer.Option(help="Magenta team name (empty: single-team game).")
+        str | None, _opt("team_magenta", "Magenta team name (empty: a single-team game).")
     ] = None,
-    key_magenta: Annotated[str | None, typer.Option(help="Magenta crypto key.")] = None,
-    robots_cyan: Annotated[int | None, typer.Option(help="Cyan robots (0-3).")] = None,
-    robots_magenta: Annotated[int | None, typer.Option(help="Magenta robots (0-3).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Game seed.")] = None,
-    time_mode: Annotated[str | None, typer.Option(help="lockstep (default) or realtime.")] = None,
+    key_magenta: Annotated[str | None, _opt("key_magenta", "Magenta crypto key.")] = None,
+    robots_cyan: Annotated[int | None, _opt("robots_cyan", "Cyan robots (0-3).")] = None,
+    robots_magenta: Annotated[int | None, _opt("robots_magenta", "Magenta robots (0-3).")] = None,
+    seed: Annotated[int | None, _opt("seed", "Game seed: field, orders and every chance.")] = None,
+    time_mode: Annotated[
+        str | None,
+        _opt(
+            "time_mode",
+            "lockstep: the clock waits for every agent; realtime: game time = scale x wall time.",
+            metavar="[lockstep|realtime]",
+            autocompletion=lambda: ["lockstep", "realtime"],
+        ),
+    ] = None,
     time_scale: Annotated[
-        float | None, typer.Option(help="Realtime: game seconds per wall second.")
+        float | None, _opt("time_scale", "Realtime: game seconds per wall second.")
     ] = None,
-    host: Annotated[
-        str | None, typer.Option(help="Address to listen on (env RCLL_REFBOX_HOST).")
+    host: Annotated[str | None, _opt("host", "Address to listen on.")] = None,
+    port: Annotated[int | None, _opt("port", "Port to listen on, 0 for any free one.")] = None,
+    report: Annotated[
+        Path | None, _opt("report", "Also write the JSON game report to this file.")
     ] = None,
-    port: Annotated[
-        int | None, typer.Option(help="Port to listen on, 0 for any (env RCLL_REFBOX_PORT).")
-    ] = None,
-    report: Annotated[Path | None, typer.Option(help="Write the JSON game report here.")] = None,
     start: Annotated[
-        str | None, typer.Option(help="auto: when the agents are connected; manual: controller.")
+        str | None,
+        _opt(
+            "start",
+            "auto: when every team's agent is connected; manual: at a controller's start_game.",
+            metavar="[auto|manual]",
+            autocompletion=lambda: ["auto", "manual"],
+        ),
     ] = None,
     start_timeout: Annotated[
-        float | None, typer.Option(help="Wall seconds to wait for agents before starting.")
+        float | None, _opt("start_timeout", "Wall seconds to wait for the agents before starting.")
     ] = None,
     step_timeout: Annotated[
-        float | None, typer.Option(help="Lockstep: wall seconds an agent may take per step.")
+        float | None, _opt("step_timeout", "Lockstep: wall seconds an agent may take per step.")
     ] = None,
     max_skipped_steps: Annotated[
         int | None,
-        typer.Option(
-            help="Lockstep: steps in a row an agent may skip before the game stops "
-            "waiting for it (until it sends again) and its team is TIMEOUT."
+        _opt(
+            "max_skipped_steps",
+            "Lockstep: steps in a row an agent may skip before the game stops "
+            "waiting for it (until it sends again) and its team is TIMEOUT.",
         ),
     ] = None,
     max_line_bytes: Annotated[
-        int | None, typer.Option(help="Longest request line accepted, bytes.")
+        int | None, _opt("max_line_bytes", "Longest request line accepted, bytes.")
     ] = None,
     rate_limit: Annotated[
-        float | None, typer.Option(help="Requests per wall second a client may send on average.")
+        float | None,
+        _opt("rate_limit", "Requests per wall second a client may send on average."),
     ] = None,
     rate_burst: Annotated[
-        float | None, typer.Option(help="Requests a client may send at once (token bucket size).")
+        float | None,
+        _opt("rate_burst", "Requests a client may send at once (token bucket size)."),
     ] = None,
     team_rate_limit: Annotated[
         float | None,
-        typer.Option(help="Requests per wall second all of one team's connections may send."),
+        _opt("team_rate_limit", "Requests per wall second all of one team's connections may send."),
     ] = None,
     team_rate_burst: Annotated[
-        float | None, typer.Option(help="Requests one team may send at once (its bucket size).")
+        float | None,
+        _opt("team_rate_burst", "Requests one team may send at once (its bucket size)."),
     ] = None,
     control_key: Annotated[
         str | None,
-        typer.Option(
-            help="Key a controller must give in hello (empty: a random key is drawn and "
-            "printed on stderr, or written to --control-key-file)."
+        _opt(
+            "control_key",
+            "Key a controller must give in hello (empty: a random key is drawn and "
+            "printed on stderr, or written to --control-key-file).",
         ),
     ] = None,
     control_key_file: Annotated[
         Path | None,
-        typer.Option(help="Write the drawn controller key to this file (mode 0600)."),
+        _opt("control_key_file", "Write the drawn controller key to this file (mode 0600)."),
     ] = None,
     hello_timeout: Annotated[
         float | None,
-        typer.Option(help="Wall seconds a new connection has to say hello before it is closed."),
+        _opt(
+            "hello_timeout", "Wall seconds a new connection has to say hello before it is closed."
+        ),
     ] = None,
     max_pending_connections: Annotated[
         int | None,
-        typer.Option(help="Connections that may wait for hello; a new one closes the oldest."),
+        _opt(
+            "max_pending_connections",
+            "Connections that may wait for hello; a new one closes the oldest.",
+        ),
     ] = None,
     failed_hellos_per_minute: Annotated[
         float | None,
-        typer.Option(
-            help="Failed hellos per minute from one address before its hellos are delayed."
+        _opt(
+            "failed_hellos_per_minute",
+            "Failed hellos per minute from one address before its hellos are delayed.",
         ),
     ] = None,
     hello_throttle_delay: Annotated[
         float | None,
-        typer.Option(help="Wall seconds a hello from a throttled address waits."),
+        _opt("hello_throttle_delay", "Wall seconds a hello from a throttled address waits."),
     ] = None,
     config: Annotated[
-        Path | None, typer.Option(help="YAML file with settings (flags override it).")
+        Path | None,
+        typer.Option(help="YAML file with settings (flags and env vars win).", show_default=False),
     ] = None,
-    rule: Annotated[
-        list[str] | None, typer.Option(help="Rules override KEY=VALUE (repeatable).")
-    ] = None,
+    rule: RulesOption = None,
 ) -> None:
-    """Run one game as a referee box that agents drive over TCP.
-
-    Every option can also be set as an environment variable RCLL_REFBOX_<OPTION>
-    (e.g. RCLL_REFBOX_STEP_TIMEOUT) or in the --config file; flags win over the
-    environment, which wins over the file.
-    """
+    """Run one game as a referee box that agents drive over TCP."""
     watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
     flags: dict[str, Any] = {
         "team_cyan": team_cyan,
@@ -207,7 +262,9 @@ def _tell_control_key(key: str, path: str) -> None:
     typer.echo(f"rcll-refbox: controller key written to {path}", err=True)
 
 
+refbox_app = command_app(refbox, "rcll-refbox")
+
+
 def main() -> None:
     """Console script `rcll-refbox`."""
-    logging.basicConfig(level=logging.INFO, format="rcll-refbox %(levelname)s: %(message)s")
-    typer.run(refbox)
+    run(refbox_app, "rcll-refbox", logging.INFO)

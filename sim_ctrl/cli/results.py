@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
-from enum import StrEnum
 from typing import Annotated, Any, NoReturn
 
 import typer
 
-from sim_ctrl.cli.options import DbOption, resolve_db
+from sim_ctrl.cli.app import command_app, documented, run
+from sim_ctrl.cli.options import DbOption, FormatOption, OutputFormat, resolve_db
 from sim_ctrl.errors import PermanentError, StoreError
 from sim_ctrl.jobs.model import Job, JobState
 from sim_ctrl.results import format as fmt
@@ -39,17 +39,6 @@ log = logging.getLogger(__name__)
 
 EXIT_STORE = 1
 EXIT_USAGE = 2
-
-
-class OutputFormat(StrEnum):
-    TABLE = "table"
-    JSON = "json"
-
-
-FormatOption = Annotated[
-    OutputFormat,
-    typer.Option("--format", help="table (aligned plain text) or json.", case_sensitive=False),
-]
 
 
 def _usage_error(command: str, message: str) -> NoReturn:
@@ -97,6 +86,19 @@ def _dump(doc: Any) -> None:
 
 
 # ---- print-results -------------------------------------------------------------------
+@documented(
+    exit_codes={
+        0: "printed (also when jobs are failed or pending: they are listed)",
+        1: "the store failed",
+        2: "bad input: no such tournament, team or job (the message lists what exists), "
+        "a bad store URL",
+    },
+    examples=[
+        "print-results --tournament Cup",
+        "print-results -t Cup --individual-games --format json",
+        "print-results -t Cup --requeue-invalid greedy",
+    ],
+)
 def print_results(
     tournament: Annotated[
         str | None,
@@ -183,6 +185,18 @@ def results_text(results: Results, *, teams: bool, individual_games: bool) -> li
 
 
 # ---- print-job-info ------------------------------------------------------------------
+@documented(
+    exit_codes={
+        0: "printed (also when jobs are failed or pending: they are listed)",
+        1: "the store failed",
+        2: "bad input: no such tournament, team or job (the message lists what exists), "
+        "a bad store URL",
+    },
+    examples=[
+        "print-job-info Cup:000001:greedy-vs-pddl",
+        "print-job-info --format json --no-params Cup:000002:pddl-vs-greedy",
+    ],
+)
 def print_job_info(
     name: Annotated[str, typer.Argument(metavar="NAME", help="Job name, e.g. T:000007:A-vs-B.")],
     params: Annotated[
@@ -272,6 +286,15 @@ def job_info_text(
 
 
 # ---- cancel-jobs ---------------------------------------------------------------------
+@documented(
+    exit_codes={
+        0: "cancelled (also when nothing was pending)",
+        1: "the store failed",
+        2: "bad input: no such tournament or job, a job of another tournament; "
+        "nothing was cancelled",
+    },
+    examples=["cancel-jobs --tournament Cup", "cancel-jobs Cup:000003:idle-vs-greedy"],
+)
 def cancel_jobs(
     names: Annotated[
         list[str] | None,
@@ -329,6 +352,18 @@ def cancel_jobs(
 REQUEUEABLE = REQUEUEABLE_STATES
 
 
+@documented(
+    exit_codes={
+        0: "requeued (also when there was nothing to requeue)",
+        1: "the store failed",
+        2: "bad input: no such tournament or job, a job that is pending or running; "
+        "nothing was requeued",
+    },
+    examples=[
+        "requeue-jobs --tournament Cup --failed",
+        "requeue-jobs -t Cup --cancelled Cup:000004:greedy-vs-idle",
+    ],
+)
 def requeue_jobs(
     tournament: Annotated[
         str, typer.Option("--tournament", "-t", help="Tournament of the jobs.", show_default=False)
@@ -396,38 +431,27 @@ def requeue_jobs(
 
 
 # ---- console scripts -----------------------------------------------------------------
-def _app(command: Callable[..., None], name: str) -> typer.Typer:
-    app = typer.Typer(name=name, add_completion=False, pretty_exceptions_enable=False)
-    app.command(name)(command)
-    return app
-
-
-print_results_app = _app(print_results, "print-results")
-print_job_info_app = _app(print_job_info, "print-job-info")
-cancel_jobs_app = _app(cancel_jobs, "cancel-jobs")
-requeue_jobs_app = _app(requeue_jobs, "requeue-jobs")
-
-
-def _run(app: typer.Typer, name: str) -> None:
-    logging.basicConfig(level=logging.WARNING, format=f"{name} %(levelname)s: %(message)s")
-    app(prog_name=name)
+print_results_app = command_app(print_results, "print-results")
+print_job_info_app = command_app(print_job_info, "print-job-info")
+cancel_jobs_app = command_app(cancel_jobs, "cancel-jobs")
+requeue_jobs_app = command_app(requeue_jobs, "requeue-jobs")
 
 
 def print_results_main() -> None:
     """Console script `print-results`."""
-    _run(print_results_app, "print-results")
+    run(print_results_app, "print-results")
 
 
 def print_job_info_main() -> None:
     """Console script `print-job-info`."""
-    _run(print_job_info_app, "print-job-info")
+    run(print_job_info_app, "print-job-info")
 
 
 def cancel_jobs_main() -> None:
     """Console script `cancel-jobs`."""
-    _run(cancel_jobs_app, "cancel-jobs")
+    run(cancel_jobs_app, "cancel-jobs")
 
 
 def requeue_jobs_main() -> None:
     """Console script `requeue-jobs`."""
-    _run(requeue_jobs_app, "requeue-jobs")
+    run(requeue_jobs_app, "requeue-jobs")

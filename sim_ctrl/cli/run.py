@@ -13,17 +13,21 @@ else failed; `requeue-jobs` sends failed jobs back). Teardown always runs.
 
 from __future__ import annotations
 
+import json
 import logging
 import signal
 from pathlib import Path
 from types import FrameType
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
+from sim_ctrl.cli.app import command_app, documented, quiet, run, say
 from sim_ctrl.cli.options import (
     BackendOption,
     DbOption,
+    FormatOption,
+    OutputFormat,
     TemplatesOption,
     resolve_db,
     resolve_templates,
@@ -78,9 +82,30 @@ def make_backend_factory(name: str, logs_dir: Path | None) -> BackendFactory:
     )
 
 
+@documented(
+    exit_codes={
+        0: "every claimed game completed (or there was nothing to do)",
+        1: "a try failed (the job is requeued or failed; print-job-info says why), "
+        "or the store failed",
+        2: "bad input: no store at --db, an unknown --tournament, a bad option",
+        130: "interrupted (SIGINT/SIGTERM)",
+    },
+    examples=[
+        "run-sim-jobs --tournament Cup --parallel 2",
+        "run-sim-jobs -t Cup --run-at-most 1 --retain-logs --format json",
+    ],
+    notes="Ctrl-C once: no more claims, the running games finish; twice: they are aborted "
+    "and each aborted try counts as failed.",
+)
 def run_sim_jobs(
     tournament: Annotated[
-        str | None, typer.Option(help="Only jobs of this tournament (default: any).")
+        str | None,
+        typer.Option(
+            "--tournament",
+            "-t",
+            help="Only jobs of this tournament (default: any).",
+            show_default=False,
+        ),
     ] = None,
     parallel: Annotated[int, typer.Option(min=1, help="Games at the same time.")] = 1,
     run_at_most: Annotated[
@@ -141,6 +166,7 @@ def run_sim_jobs(
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show the progress line on stderr.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
+    output: FormatOption = OutputFormat.TABLE,
 ) -> None:
     """Play queued games until none is left: claim, run, store the report."""
     if verbose:
@@ -172,7 +198,7 @@ def run_sim_jobs(
     except SimCtrlError as error:
         raise typer.BadParameter(str(error), param_hint="--templates") from error
 
-    line = ProgressLine() if progress else None
+    line = ProgressLine() if progress and not quiet() else None
     shutdown = Shutdown()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -206,9 +232,12 @@ def run_sim_jobs(
             signal.signal(sig, handler)
         if line is not None:
             line.close()
-    typer.echo(summary_text(summary), err=True)
-    if logs_dir is not None:
-        typer.echo(f"run-sim-jobs: logs in {logs_dir}", err=True)
+    if output is OutputFormat.JSON:
+        typer.echo(json.dumps(summary_doc(summary, logs_dir), indent=1))
+    else:
+        typer.echo(summary_text(summary), err=True)
+        if logs_dir is not None:
+            say(f"run-sim-jobs: logs in {logs_dir}", err=True)
     raise typer.Exit(summary.exit_code)
 
 
@@ -227,7 +256,30 @@ def summary_text(summary: RunSummary) -> str:
     return text
 
 
+def summary_doc(summary: RunSummary, logs_dir: Path | None) -> dict[str, Any]:
+    """What `--format json` prints on stdout: the closing summary and every job's outcome."""
+    hours = summary.wall_seconds / 3600
+    return {
+        "completed": summary.completed,
+        "requeued": summary.requeued,
+        "failed": summary.failed,
+        "lost": summary.lost,
+        "interrupted": summary.interrupted,
+        "wall_seconds": round(summary.wall_seconds, 3),
+        "games_per_hour": round(summary.completed / hours) if summary.completed and hours else None,
+        "errors": list(summary.errors),
+        "jobs": [
+            {"job": o.job_name, "try": o.attempt, "result": str(o.result), "reason": o.reason}
+            for o in summary.outcomes
+        ],
+        "logs": str(logs_dir) if logs_dir is not None else None,
+        "exit_code": summary.exit_code,
+    }
+
+
+run_sim_jobs_app = command_app(run_sim_jobs, "run-sim-jobs")
+
+
 def run_sim_jobs_main() -> None:
     """Console script `run-sim-jobs`."""
-    logging.basicConfig(level=logging.WARNING, format="run-sim-jobs %(levelname)s: %(message)s")
-    typer.run(run_sim_jobs)
+    run(run_sim_jobs_app, "run-sim-jobs")

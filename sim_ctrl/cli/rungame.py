@@ -22,6 +22,7 @@ from typing import Annotated, Any
 
 import typer
 
+from sim_ctrl.cli.app import command_app, documented, run
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import Connection, ProtocolError
 from sim_ctrl.refbox.settings import DEFAULT_PORT
@@ -31,6 +32,17 @@ EXIT_NOBODY = 2
 POLL_SECONDS = 0.05
 
 
+@documented(
+    exit_codes={
+        0: "the game was played; its report is the last line of stdout",
+        1: "the refbox could not be reached, refused the key, died, or the game timed out",
+        2: "no agent of any team connected within --start-timeout",
+    },
+    examples=[
+        "run-game --host refbox --port 4444",
+        "RCLL_REFBOX_CONTROL_KEY=secret run-game --start-timeout 30",
+    ],
+)
 def run_game(
     host: Annotated[str, typer.Option(envvar="RCLL_REFBOX_HOST", help="Refbox host.")] = (
         "127.0.0.1"
@@ -96,6 +108,9 @@ def run_game(
         connection.close()
 
 
+run_game_app = command_app(run_game, "run-game")
+
+
 def main() -> None:
     """Console script `run-game`."""
-    typer.run(run_game)
+    run(run_game_app, "run-game")

@@ -11,6 +11,7 @@ from typing import Annotated
 
 import typer
 
+from sim_ctrl.cli.app import documented, say
 from sim_ctrl.cli.options import waiting_notice
 from sim_ctrl.protocol.client import Connection, ProtocolError
 from sim_ctrl.refbox.settings import DEFAULT_PORT
@@ -20,6 +21,16 @@ WATCH_CONNECT_TIMEOUT = 15.0
 """Wall seconds `watch` keeps trying to reach a refbox (one that is still starting)."""
 
 
+@documented(
+    exit_codes={
+        0: "the game ended (or the refbox closed the connection)",
+        1: "the refbox could not be reached within --connect-timeout, or refused the key",
+    },
+    examples=[
+        "sim-ctrl watch --port 4444 --start",
+        "sim-ctrl watch --host 127.0.0.1 --port 4444 --every 60 --connect-timeout 60",
+    ],
+)
 def watch(
     host: Annotated[str, typer.Option(envvar="RCLL_REFBOX_HOST", help="Refbox host.")] = (
         "127.0.0.1"
@@ -47,7 +58,7 @@ def watch(
     try:
         status = connection.call("hello", {"role": "controller", "key": key})
         teams = status["teams"]
-        typer.echo(
+        say(
             f"watching {teams.get('CYAN', '-')} (CYAN) vs {teams.get('MAGENTA', '-')} "
             f"(MAGENTA) on {host}:{port}, phase {status['phase']}"
         )
@@ -62,7 +73,7 @@ def watch(
             method, params = message.get("method"), message.get("params", {})
             if method == "game_state" and params["game_time"] >= last_clock + every:
                 last_clock = params["game_time"]
-                typer.echo(
+                say(
                     f"{params['game_time']:7.1f} s  {params['phase']:<10} "
                     f"CYAN {params['points_cyan']:>4} : {params['points_magenta']:<4} MAGENTA"
                 )

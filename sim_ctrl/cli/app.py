@@ -1,0 +1,168 @@
+"""What every command of the command line shares: `--version`, `--quiet`,
+`-h/--help`, shell completion, plain (not boxed) help and errors, and a help
+epilog with the exit codes and examples.
+
+Each command function is decorated with `documented(...)`; `command_app`
+makes the console script's app of one command, and `App.command` (the
+`sim-ctrl` app is an `App`) builds every command with `Command`, which adds
+`--version` and `--quiet`, and with the function's epilog. Called by every module of
+`sim_ctrl.cli`; `tests/test_cli_help.py` walks every command's help.
+
+Help texts follow one convention: defaults as `[default: X]`, environment
+variables as `[env var: NAME]` (both printed by typer/click from the option),
+choices as `[a|b]`.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Callable, Sequence
+from typing import Annotated, Any, TypeVar
+
+import typer
+from typer.core import TyperCommand
+
+from sim_ctrl import __version__
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+CONTEXT_SETTINGS: dict[str, Any] = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+EXIT_TEXT = "Exit codes:"
+EXAMPLES_TEXT = "Examples:"
+
+_quiet = False
+
+
+def quiet() -> bool:
+    """Whether this invocation runs with --quiet (only results and errors)."""
+    return _quiet
+
+
+def say(text: str, *, err: bool = False) -> None:
+    """Print an informational line, unless --quiet."""
+    if not _quiet:
+        typer.echo(text, err=err)
+
+
+def _set_quiet(ctx: typer.Context, value: bool) -> bool:
+    """The --quiet callback: `say` prints nothing and logging shows errors only,
+    until the command ends (in-process callers, e.g. tests, get their level back)."""
+    global _quiet
+    _quiet = bool(value)
+    if value:
+        root = logging.getLogger()
+        previous = root.level
+        root.setLevel(logging.ERROR)
+        ctx.call_on_close(lambda: root.setLevel(previous))
+    return value
+
+
+def show_version(ctx: typer.Context, value: bool) -> None:
+    """The --version callback: print `NAME (sim_ctrl) VERSION` and exit 0."""
+    if value and not ctx.resilient_parsing:
+        typer.echo(f"{ctx.find_root().info_name or 'sim-ctrl'} (sim_ctrl) {__version__}")
+        raise typer.Exit(0)
+
+
+@functools.cache
+def _shared_params() -> tuple[Any, ...]:
+    """--quiet and --version as typer builds them (from a template function),
+    not passed to the command functions."""
+    template = typer.Typer(add_completion=False)
+
+    @template.command()
+    def shared(
+        quiet: Annotated[
+            bool,
+            typer.Option(
+                "--quiet", "-q", callback=_set_quiet, help="Print only results and errors."
+            ),
+        ] = False,
+        version: Annotated[
+            bool,
+            typer.Option(
+                "--version",
+                is_eager=True,
+                callback=show_version,
+                help="Print the version and exit.",
+            ),
+        ] = False,
+    ) -> None:
+        """Only a source of the shared options."""
+
+    params = tuple(
+        p for p in typer.main.get_command(template).params if p.name in ("quiet", "version")
+    )
+    for param in params:
+        param.expose_value = False
+    return params
+
+
+class Command(TyperCommand):
+    """A typer command with the options every sim_ctrl command has."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        names = {name for param in self.params for name in getattr(param, "opts", [])}
+        self.params += [p for p in _shared_params() if not names & set(p.opts)]
+
+
+def documented(
+    exit_codes: dict[int, str], examples: Sequence[str], notes: str = ""
+) -> Callable[[F], F]:
+    """Attach the help epilog (exit codes, examples, optional notes) to a command function."""
+
+    def attach(function: F) -> F:
+        lines = ["\b", EXIT_TEXT]
+        lines += [f"  {code:<3} {text}" for code, text in sorted(exit_codes.items())]
+        lines += ["", "\b", EXAMPLES_TEXT, *(f"  {example}" for example in examples)]
+        if notes:
+            lines += ["", notes]
+        function.__sim_ctrl_epilog__ = "\n".join(lines)  # type: ignore[attr-defined]
+        return function
+
+    return attach
+
+
+def epilog_of(function: Callable[..., Any]) -> str | None:
+    return getattr(function, "__sim_ctrl_epilog__", None)
+
+
+class App(typer.Typer):
+    """A typer app whose commands are `Command`s with their `documented` epilog,
+    so `app.command("name")(function)` gives every command the shared options."""
+
+    def command(
+        self, name: str | None = None, *, cls: type[TyperCommand] | None = None, **kwargs: Any
+    ) -> Callable[[F], F]:
+        def decorator(function: F) -> F:
+            kwargs.setdefault("epilog", epilog_of(function))
+            parent = super(App, self).command(name, cls=cls or Command, **kwargs)
+            return parent(function)
+
+        return decorator
+
+
+def new_app(**kwargs: Any) -> App:
+    """A typer app with the shared settings (plain help, completion, -h)."""
+    return App(
+        add_completion=True,
+        pretty_exceptions_enable=False,
+        rich_markup_mode=None,
+        context_settings=CONTEXT_SETTINGS,
+        **kwargs,
+    )
+
+
+def command_app(function: Callable[..., Any], name: str) -> App:
+    """The app of a console script that is the one command `name`."""
+    app = new_app(name=name)
+    app.command(name)(function)
+    return app
+
+
+def run(app: typer.Typer, name: str, level: int = logging.WARNING) -> None:
+    """Run a console script's app: logging as `NAME LEVEL: message` on stderr."""
+    logging.basicConfig(level=level, format=f"{name} %(levelname)s: %(message)s")
+    app(prog_name=name)
