@@ -27,7 +27,7 @@ HEARTBEAT_SECONDS = 5.0
 """Wall seconds between heartbeats while a game runs: a third of the lease, so two
 beats in a row may fail (a store hiccup) before the claim runs out."""
 RETRY_BACKOFF_SECONDS = 30.0
-"""Wall seconds before a job whose last try failed is claimed again. The seed's
+"""Wall seconds before a job whose last try failed is claimed again. rc11-sim-ctrl's
 runner waits 15 min for a cluster to settle; on one machine half a minute is
 enough for a port or a process to clear."""
 GAME_TIMEOUT_SECONDS = 300.0
@@ -42,7 +42,7 @@ parent-death signal missed it (a process started through a wrapper)."""
 KUBERNETES_VERSION = "1.37.0"
 """Kubernetes version rendered manifests are validated against (kubernetes-validate)."""
 REFBOX_PORT = 4444
-"""The refbox service port (seed templates)."""
+"""The refbox service port (the templates)."""
 JOB_NAME_DIGITS = 6
 """Job names are T:000001:A-vs-B."""
 

@@ -1,7 +1,7 @@
 """A scripted agent for whole-game tests: each robot runs a given task script.
 
 Scripts are generators of `sim_ctrl.protocol.tasks` actions; the building
-blocks below produce the seed's production chains step by step (Figure 4).
+blocks below produce the production chains step by step (Figure 4).
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ class ScriptedAgent(TaskAgent):
         cs: str,
         spot: str = "LEFT",
     ) -> Task:
-        """Make a product and keep holding it (seed Figure 4).
+        """Make a product and keep holding it (docs/rules.md §4).
 
         Buffers a cap at `cs`, loads every ring's additional bases into its
         RS slide first (the robot has one gripper), then takes a `base` from

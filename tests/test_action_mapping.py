@@ -1,4 +1,4 @@
-"""Tests of `sim_ctrl.agents.pddl.mapping`: PDDL actions to skill strings (seed §9.3)."""
+"""Tests of `sim_ctrl.agents.pddl.mapping`: PDDL actions to skill strings."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 from sim_ctrl.agents.pddl.mapping import MODIFIERS, ActionMapping, MappingError
 from sim_ctrl.sim.skills import SkillCall, parse_and_validate
 
-# --- the seed's examples (seed §9.3) -------------------------------------------
+# --- rc11-sim-ctrl's examples -------------------------------------------
 
 SEED_MOVE = "ppgoto{place=?(to)S}"
-# The seed's enter-field template, read as intended (see the module's note on
+# rc11-sim-ctrl's enter-field template, read as intended (see the module's note on
 # the PDF's typography).
 SEED_ENTER_FIELD = "drive_into_field{team=?(team-color)S, wait=?(r/R-1/0.0/|/R-2/3.0/|/R-3/6.0/)f}"
 
@@ -23,7 +23,7 @@ def translate(template: str, args: dict[str, str], operator: str = "op") -> str:
 
 
 def test_seed_move_example() -> None:
-    # seed §9.3: (move R-1 START C-BS-I) -> ppgoto{place="C-BS-I"}; ROSPlan
+    # (move R-1 START C-BS-I) -> ppgoto{place="C-BS-I"}; ROSPlan
     # passes the values in lower case.
     mapping = ActionMapping({"move": SEED_MOVE})
     args = {"r": "r-1", "from": "start", "to": "c-bs-i"}
@@ -35,7 +35,7 @@ def test_seed_move_example() -> None:
     [("r-1", "0.0"), ("r-2", "3.0"), ("r-3", "6.0")],
 )
 def test_seed_enter_field_example(robot: str, wait: str) -> None:
-    # seed §9.3: (enter-field R-1 CYAN) -> drive_into_field{team="CYAN", wait=0.0},
+    # (enter-field R-1 CYAN) -> drive_into_field{team="CYAN", wait=0.0},
     # R-2 -> wait=3.0.
     mapping = ActionMapping({"enter-field": SEED_ENTER_FIELD})
     skill = mapping.translate("enter-field", {"r": robot, "team-color": "cyan"})
@@ -153,7 +153,7 @@ def test_group_beyond_the_pattern_stays_literal() -> None:
 
 
 def test_matching_ignores_case() -> None:
-    # seed §9.3: matching is case-insensitive, as PDDL is.
+    # matching is case-insensitive, as PDDL is.
     assert translate("?(v/R-1/0.0/)f", {"v": "r-1"}) == "0.0"
     assert translate("?(v/c-bs/X/)y", {"v": "C-BS-I"}) == "X-I"
 
@@ -270,7 +270,7 @@ def test_from_yaml_reads_the_seed_style_config() -> None:
     mapping = ActionMapping.from_yaml(text)
     assert mapping.operators == ("enter-field", "move")
     assert mapping.translate("move", {"to": "c-bs-i"}) == 'ppgoto{place="C-BS-I"}'
-    # A "|" block keeps its final newline, as the seed's config would.
+    # A "|" block keeps its final newline, as rc11-sim-ctrl's config would.
     skill = mapping.translate("enter-field", {"r": "r-2", "team-color": "cyan"})
     assert skill == 'drive_into_field{team="CYAN", wait=3.0}\n'
 

@@ -4,7 +4,7 @@ Games are played in full, as kaggle-environments does: reference agents
 against each other, recording agents that keep every message they get and
 send planned requests, and misbehaving agents defined here (STYLE: agent
 faults are game state, the game goes on). Rules sections refer to
-`shared/rules/rcll-production.md`; skills are seed §8.
+`docs/rules.md`; skills are docs/protocol.md.
 """
 
 from __future__ import annotations
@@ -404,7 +404,7 @@ def test_a_spamming_agent_does_not_stop_the_game() -> None:
     assert report["total-points"][1] > 0
 
 
-# ---- skills (seed §8) ------------------------------------------------------------------
+# ---- skills (docs/protocol.md) ------------------------------------------------------------------
 def failing(agent: ScriptedAgent, robot: str, text: str) -> Task:
     """Run a skill that should fail; record its message in agent.failures."""
     try:

@@ -4,7 +4,7 @@ Games are played in full (a game takes a fraction of a second), against the
 idle agent, against itself, under harsh chance settings, with fewer robots
 and against robots of the other team parked on its machine sides; the
 agents that misbehave are defined here. Rules sections refer to
-`shared/rules/rcll-production.md`.
+`docs/rules.md`.
 """
 
 from __future__ import annotations

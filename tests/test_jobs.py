@@ -1,4 +1,4 @@
-"""Schedules and job creation (seed §15.1): what is stored, what is not.
+"""Schedules and job creation (README.md): what is stored, what is not.
 
 Issue: "a tournament is stored whole or not at all"; "bad inputs (unknown
 team, template syntax error, undefined variable) → clear error, nothing

@@ -1,4 +1,4 @@
-"""Golden tests of the machine state machines (rules §3–§5, §7.2, seed §2.2).
+"""Golden tests of the machine state machines (rules §3–§5, §7.2, docs/rules.md).
 
 Each test builds a real `Game` without agents, starts production and drives
 the machines directly, as the referee and the robots would: `prepare` (after
@@ -763,7 +763,7 @@ def test_ds_gate_is_not_range_checked(game: Game) -> None:
     assert ds.prepared_instruction() == {"gate": 0}
 
 
-# ---- §5, seed §2.2: shelves --------------------------------------------------------
+# ---- §5, docs/rules.md: shelves --------------------------------------------------------
 @pytest.mark.parametrize(
     ("name", "cap"),
     [
@@ -774,7 +774,7 @@ def test_ds_gate_is_not_range_checked(game: Game) -> None:
     ],
 )
 def test_shelf_holds_three_carriers_of_its_cap_colour(game: Game, name: str, cap: CapColor) -> None:
-    """Rules §5.4 ([SIM] convention), seed §2.2: CS1 grey, CS2 black, three slots."""
+    """Rules §5.4 ([SIM] convention), docs/rules.md: CS1 grey, CS2 black, three slots."""
     cs = cap_station(game, name)
     assert cs.cap_color is cap
     assert list(cs.shelf) == [ShelfSpot.LEFT, ShelfSpot.MIDDLE, ShelfSpot.RIGHT]
@@ -785,7 +785,7 @@ def test_shelf_holds_three_carriers_of_its_cap_colour(game: Game, name: str, cap
 
 
 def test_shelf_is_refilled_when_all_three_are_taken(game: Game) -> None:
-    """Seed §2.2, rules §5.4: an empty spot stays empty until the whole shelf is taken."""
+    """docs/rules.md, rules §5.4: an empty spot stays empty until the whole shelf is taken."""
     cs = cap_station(game)
     left = cs.take_from_shelf(ShelfSpot.LEFT)
     assert left is not None

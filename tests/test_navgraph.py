@@ -1,4 +1,4 @@
-"""The navigation graph (seed §7.2) over the machine placements of rules §2."""
+"""The navigation graph (docs/protocol.md) over the machine placements of rules §2."""
 
 from __future__ import annotations
 
@@ -126,7 +126,7 @@ def path_length(graph: NavGraph, path: Path) -> float:
 
 
 def test_node_names_and_properties(graph: NavGraph) -> None:
-    """Seed §7.2: nodes for points of interest (machine sides, named like the seed's places)
+    """docs/protocol.md: nodes for points of interest (machine sides, named as rc11-sim-ctrl's)
     and travel nodes; start spots of rules §2.3 hang off the team's entry node."""
     for team in Team:
         for machine in machine_names(team):
@@ -170,7 +170,7 @@ def test_clearance_check_itself() -> None:
 def test_connected_for_every_placement(
     games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]],
 ) -> None:
-    """Seed §7.2 / rules §2.6: every node reachable from every other, for any placement."""
+    """docs/protocol.md / rules §2.6: every node reachable from every other, for any placement."""
     for seed, (_, graph) in games.items():
         assert reachable(graph, "C-ins-1") == set(graph.nodes), seed
         # and without passing through machine sides: via the (passable) entry node
@@ -181,7 +181,7 @@ def test_connected_for_every_placement(
 def test_no_edge_touches_a_machine(
     games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]],
 ) -> None:
-    """Seed §7.2 edges are ways that can be travelled: no edge comes within ROBOT_RADIUS of a
+    """edges are ways that can be travelled: no edge comes within ROBOT_RADIUS of a
     machine footprint (rules §2.9), i.e. crosses the footprint inflated by the robot radius."""
     for seed, (placement, graph) in games.items():
         for a, b, cost in graph.edges():
@@ -210,7 +210,7 @@ def test_nodes_inside_the_field(
 def test_astar_matches_dijkstra(
     games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]],
 ) -> None:
-    """Seed §7.2: A* with the straight-line heuristic finds shortest paths; cost in metres.
+    """docs/protocol.md: A* with the straight-line heuristic finds shortest paths; cost in metres.
     Paths do not pass through machine sides or start spots."""
     for seed in (0, 1, 17, 99):
         _, graph = games[seed]
@@ -227,14 +227,14 @@ def test_astar_matches_dijkstra(
 
 
 def test_path_to_itself(graph: NavGraph) -> None:
-    """Seed §7.2.2 search_path: a path from a node to itself has one node and cost 0."""
+    """search_path: a path from a node to itself has one node and cost 0."""
     assert graph.search_path("C-BS-O", "C-BS-O") == Path(("C-BS-O",), 0.0)
 
 
 def test_search_path_from_pose(
     games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]],
 ) -> None:
-    """Seed §7.2.2: search_path from an arbitrary pose; the first segment is free and counted."""
+    """search_path from an arbitrary pose; the first segment is free and counted."""
     placement, graph = games[5]
     goal = "M-CS2-I"
     # at a node: the same as searching from that node
@@ -266,7 +266,7 @@ def test_search_path_from_pose(
 def test_search_path_from_inside_a_machine_falls_back(
     games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]], caplog: pytest.LogCaptureFixture
 ) -> None:
-    """Seed §7.2.2: a pose with no free segment still gets a path, from its nearest node."""
+    """docs/protocol.md: a pose with no free segment still gets a path, from its nearest node."""
     placement, graph = games[5]
     machine = placement["C-CS1"]
     path = graph.search_path_from_pose(machine.x, machine.y, "C-BS-I")
@@ -275,7 +275,7 @@ def test_search_path_from_inside_a_machine_falls_back(
 
 
 def test_pairwise_costs(graph: NavGraph) -> None:
-    """Seed §7.2.2 get_pairwise_costs: all ordered pairs of distinct nodes, symmetric costs."""
+    """get_pairwise_costs: all ordered pairs of distinct nodes, symmetric costs."""
     names = [f"{m}-{s}" for m in machine_names(Team.CYAN) for s in "IO"] + ["C-ins-in", "C-ins-1"]
     costs = graph.pairwise_costs([*names, "C-BS-I"])
     assert len(costs) == len(names) * (len(names) - 1)
@@ -288,7 +288,7 @@ def test_pairwise_costs(graph: NavGraph) -> None:
 
 
 def test_unknown_node(graph: NavGraph) -> None:
-    """Seed §7.2.2: the services report an error for an unknown node; we name it and suggest."""
+    """The services report an error for an unknown node; we name it and suggest."""
     with pytest.raises(NavGraphError, match=r"unknown navgraph node 'C-BS-X'.*C-BS-I") as err:
         graph.search_path("C-BS-X", "C-DS-I")
     assert isinstance(err.value, ValueError)
@@ -301,7 +301,7 @@ def test_unknown_node(graph: NavGraph) -> None:
 
 
 def test_no_path() -> None:
-    """Seed §7.2.2: no path between two nodes is an error, not an exception of another kind."""
+    """docs/protocol.md: no path between two nodes is an error, not an exception of another kind."""
     from sim_ctrl.sim.navgraph import Node
 
     graph = NavGraph([Node("a", 0, 0), Node("b", 1, 0), Node("c", 5, 5)], [("a", "b", 1.0)])
@@ -316,7 +316,7 @@ def test_no_path() -> None:
 
 
 def test_to_dict_round_trip(games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]]) -> None:
-    """Seed §7.2.1 navgraph topic: the full graph travels to agents (as JSON) and rebuilds."""
+    """navgraph topic: the full graph travels to agents (as JSON) and rebuilds."""
     _, graph = games[11]
     data = graph.to_dict()
     text = json.dumps(data)

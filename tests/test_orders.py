@@ -117,7 +117,7 @@ def test_order_7_and_1_active_from_start(games: list[GameParameters]) -> None:
 
 
 def test_gates_bases_caps_rings(games: list[GameParameters]) -> None:
-    """Rules §6.3 d–f, seed §2.4: gate 1..3, base never CLEAR, distinct rings of count k."""
+    """Rules §6.3 d–f, docs/rules.md: gate 1..3, base never CLEAR, distinct rings of count k."""
     bases: Counter[BaseColor] = Counter()
     for params in games:
         for o in params.orders:
@@ -159,7 +159,7 @@ def test_ring_info_lists_all_colours_in_enum_order() -> None:
 
 
 def test_down_periods(games: list[GameParameters]) -> None:
-    """Rules §3.9 with the decisions (seed §2.2.1): one RS and one CS, 30–60 s, in [1, 900]."""
+    """Rules §3.9 with the decisions (docs/rules.md): one RS and one CS, 30–60 s, in [1, 900]."""
     for params in games:
         periods = params.down_periods
         assert len(periods) == 2

@@ -40,7 +40,7 @@ from sim_ctrl.protocol.world import Order, World
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.skills import parse_and_validate
 
-# The seed §8 operators with the parameter lists the action mapping relies on.
+# The operators with the parameter lists the action mapping relies on.
 SEED_OPERATORS = {
     "enter-field": ["r", "team-color"],
     "move": ["r", "from", "to"],

@@ -1,10 +1,10 @@
 """Whole productions played by a scripted robot, scored to the point.
 
 Each test plays a real game: one cyan robot runs a script that builds the
-product of an order step by step (seed Figure 4) and delivers it, and the
+product of an order step by step (docs/rules.md §4) and delivers it, and the
 test asserts every point entry cyan got, with its reason and value, against
-seed Table 1 and rules §7.4, with the decisions at the top of
-`shared/rules/rcll-production.md`: every ring scores its own CC step (no
+the scoring table of docs/rules.md and rules §7.4, with the decisions at the top of
+`docs/rules.md`: every ring scores its own CC step (no
 de-duplication), ring/pre-cap/cap points are paid with the delivery, an
 additional base is +2 when it is fed, obstruction is −20 for the feeding team
 and an intermediate product scores 0.
@@ -36,7 +36,7 @@ from sim_ctrl.sim.report import validate_report
 CONFIG = RulesConfig().deterministic()
 ROBOT = "C-R1"
 
-# Points and reasons spelled out (seed Table 1, rules §7.1, §7.12).
+# Points and reasons spelled out (docs/rules.md §6, rules §7.1, §7.12).
 Entries = list[tuple[int, str]]
 
 
@@ -63,7 +63,7 @@ def delivered(order: int, points: int = 20, suffix: str = "") -> tuple[int, str]
 
 # ---- helpers ----------------------------------------------------------------
 def parameters(seed: int) -> GameParameters:
-    """The seed's game parameters: they depend only on the seed."""
+    """The game parameters: they depend only on the seed."""
     return Game(seed, TeamSetup("probe"), None, CONFIG).parameters
 
 
@@ -225,12 +225,12 @@ def test_production_in_window_scores_every_step(
     assert delivery["ring-colors"] == [str(c) for c in order.ring_colors]
     assert delivery["cap-color"] == str(order.cap_color)
     assert delivered_counts(report, order_id) == [1, 0]
-    # Step points are paid with the delivery (seed §2.5), bases when fed (§7.2).
+    # Step points are paid with the delivery (docs/rules.md), bases when fed (§7.2).
     at_delivery = [e for e in report["points"] if not e["reason"].startswith("Added")]
     assert {round(e["game-time"], 3) for e in at_delivery} == {delivery["game-time"]}
 
 
-# ---- late deliveries (seed Table 1 "Delayed Delivery", rules §7.4) --------------
+# ---- late deliveries (docs/rules.md §6, rules §7.4) ----------------------------------
 # Fixed durations put the delivery at an exact game time: the DS finishes
 # align + put + DS processing = 4 + 5 + 30 s after the robot starts at the DS.
 TIMED = dataclasses.replace(
@@ -324,7 +324,7 @@ def test_too_soon_is_a_zero_point_entry() -> None:
 
 
 def test_intermediate_product_scores_zero() -> None:
-    """A bare base into the DS is a false delivery (seed Table 1): one 0 entry."""
+    """A bare base into the DS is a false delivery (docs/rules.md §6): one 0 entry."""
 
     def script(agent: ScriptedAgent) -> Task:
         yield from agent.enter(ROBOT)
@@ -361,7 +361,7 @@ def test_product_no_order_asks_for_scores_nothing() -> None:
     assert points_of(report) == []
 
 
-# ---- obstruction (seed Table 1; decision 2026-12-14: refused, −20 for the team that tried)
+# ---- obstruction (docs/rules.md §6; decision 2026-12-14: refused, −20 for the team that tried)
 def test_a_feed_into_the_opponents_slide_is_refused_and_costs_the_obstruction() -> None:
     """A cyan base for M-RS1's slide: refused at once, −20 for cyan, no +2 for magenta."""
 

@@ -1,4 +1,4 @@
-"""Scoring: seed Table 1 with our decisions, and delivery resolution (rules §7)."""
+"""Scoring: the table of docs/rules.md §6, and delivery resolution (rules §7)."""
 
 from __future__ import annotations
 
@@ -262,7 +262,7 @@ def test_invalid_when_no_order_matches() -> None:
     """Rules §7.6, §7.10 rule 6: no order of any state with this product: nothing."""
     order = make_order(6, (ORANGE, GREEN))
     for p in (
-        product((GREEN, ORANGE)),  # ring order matters (seed §2.4)
+        product((GREEN, ORANGE)),  # ring order matters (docs/rules.md)
         product((ORANGE, GREEN), cap=CapColor.GREY),
         product((ORANGE, GREEN), base=BaseColor.SILVER),
         product((ORANGE,)),

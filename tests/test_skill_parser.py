@@ -1,4 +1,4 @@
-"""Tests of `sim_ctrl.sim.skills`: the seed §8 skill strings robots execute."""
+"""Tests of `sim_ctrl.sim.skills`: the skill strings robots execute."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from sim_ctrl.sim.skills import (
     validate_skill,
 )
 
-# --- the seed's examples -----------------------------------------------------
+# --- rc11-sim-ctrl's examples -----------------------------------------------------
 
 SEED_EXAMPLES = [
     ('drive_into_field{team="CYAN", wait=3.0}', "drive_into_field", {"team": "CYAN", "wait": 3.0}),
@@ -49,7 +49,7 @@ SEED_EXAMPLES = [
 
 @pytest.mark.parametrize(("text", "name", "args"), SEED_EXAMPLES)
 def test_seed_examples_parse_and_round_trip(text: str, name: str, args: dict[str, object]) -> None:
-    """Every seed §8 example parses to the expected call and prints back verbatim."""
+    """Every example parses to the expected call and prints back verbatim."""
     call = parse_skill(text)
     assert call == SkillCall(name, args)  # type: ignore[arg-type]
     assert str(call) == text
@@ -58,7 +58,7 @@ def test_seed_examples_parse_and_round_trip(text: str, name: str, args: dict[str
 
 @pytest.mark.parametrize(("text", "name", "args"), SEED_EXAMPLES)
 def test_seed_examples_validate(text: str, name: str, args: dict[str, object]) -> None:
-    """Every seed §8 example is a valid call; validating it again changes nothing."""
+    """Every example is a valid call; validating it again changes nothing."""
     call = parse_and_validate(text)
     assert call.name == name
     for key, value in args.items():
@@ -68,7 +68,7 @@ def test_seed_examples_validate(text: str, name: str, args: dict[str, object]) -
 
 
 def test_known_skills_are_the_seed_skills() -> None:
-    """KNOWN_SKILLS is exactly the skill table of seed §8."""
+    """KNOWN_SKILLS is exactly the skill table of docs/protocol.md."""
     assert {
         "ppgoto",
         "drive_into_field",
@@ -92,18 +92,18 @@ def test_known_skills_are_the_seed_skills() -> None:
     ],
 )
 def test_whitespace_separators_and_quotes(text: str) -> None:
-    """Seed §8 strings are Lua: whitespace, ';', trailing separators and ' quotes are fine."""
+    """strings are Lua: whitespace, ';', trailing separators and ' quotes are fine."""
     assert parse_skill(text) == SkillCall("ppgoto", {"place": "C-BS-I"})
 
 
 def test_semicolon_separates_arguments() -> None:
-    """Lua table constructors (seed §8) separate fields with ',' or ';', mixed freely."""
+    """Lua table constructors (docs/protocol.md) separate fields with ',' or ';', mixed freely."""
     call = parse_skill('bring_product_to{place="C-RS1"; side="input", slide=false;}')
     assert call.args == {"place": "C-RS1", "side": "input", "slide": False}
 
 
 def test_empty_argument_list() -> None:
-    """A seed §8 call with no arguments parses (validation then finds what is missing)."""
+    """A call with no arguments parses (validation then finds what is missing)."""
     assert parse_skill("ppgoto{}") == SkillCall("ppgoto", {})
     assert parse_skill("ppgoto { }") == SkillCall("ppgoto", {})
 
@@ -123,7 +123,7 @@ def test_empty_argument_list() -> None:
     ],
 )
 def test_string_escapes(literal: str, value: str) -> None:
-    """Seed §8 string arguments take Lua's quote, backslash and control escapes."""
+    """string arguments take Lua's quote, backslash and control escapes."""
     call = parse_skill(f"ppgoto{{place={literal}}}")
     assert call.args["place"] == value
     assert parse_skill(str(call)) == call
@@ -144,14 +144,14 @@ def test_string_escapes(literal: str, value: str) -> None:
     ],
 )
 def test_numbers(literal: str, value: float) -> None:
-    """Seed §8 numbers: an int without '.' or exponent, a float otherwise."""
+    """numbers: an int without '.' or exponent, a float otherwise."""
     parsed = parse_skill(f"drive_into_field{{wait={literal}}}").args["wait"]
     assert parsed == value
     assert type(parsed) is type(value)
 
 
 def test_booleans() -> None:
-    """Seed §8 `slide=true`: true and false are Lua booleans, not strings."""
+    """docs/protocol.md `slide=true`: true and false are Lua booleans, not strings."""
     assert parse_skill("x{a=true, b=false}").args == {"a": True, "b": False}
 
 
@@ -166,7 +166,7 @@ def test_booleans() -> None:
     ],
 )
 def test_str_always_parses_back(call: SkillCall) -> None:
-    """str() of any call is a seed §8 skill string that parses back to an equal call."""
+    """str() of any call is a skill string that parses back to an equal call."""
     assert parse_skill(str(call)) == call
 
 
@@ -174,7 +174,7 @@ def test_str_always_parses_back(call: SkillCall) -> None:
 
 
 def test_syntax_error_message_points_at_the_token() -> None:
-    """A malformed seed §8 string names the reason, the column and shows a caret."""
+    """A malformed string names the reason, the column and shows a caret."""
     with pytest.raises(SkillSyntaxError) as caught:
         parse_skill('ppgoto{place "C-BS-I"}')
     err = caught.value
@@ -233,7 +233,7 @@ def test_syntax_error_message_points_at_the_token() -> None:
     ],
 )
 def test_syntax_errors_point_at_the_bad_token(text: str, position: int, reason_part: str) -> None:
-    """Each kind of malformed seed §8 string fails with the exact offending position."""
+    """Each kind of malformed string fails with the exact offending position."""
     with pytest.raises(SkillSyntaxError) as caught:
         parse_skill(text)
     err = caught.value
@@ -246,7 +246,7 @@ def test_syntax_errors_point_at_the_bad_token(text: str, position: int, reason_p
 
 
 def test_syntax_error_at_the_end_says_so() -> None:
-    """A seed §8 string cut short reports the end of the text, caret just past it."""
+    """A string cut short reports the end of the text, caret just past it."""
     with pytest.raises(SkillSyntaxError) as caught:
         parse_skill('ppgoto{place="x"')
     assert caught.value.reason.endswith("found the end of the text")
@@ -254,7 +254,7 @@ def test_syntax_error_at_the_end_says_so() -> None:
 
 
 def test_syntax_error_display_keeps_the_caret_aligned_over_line_breaks() -> None:
-    """Whitespace in a seed §8 string is shown as one space each, so the caret lines up."""
+    """Whitespace in a string is shown as one space each, so the caret lines up."""
     with pytest.raises(SkillSyntaxError) as caught:
         parse_skill('ppgoto{\n\tplace "x"}')
     _, line, caret = str(caught.value).splitlines()
@@ -263,7 +263,7 @@ def test_syntax_error_display_keeps_the_caret_aligned_over_line_breaks() -> None
 
 
 def test_duplicate_argument_is_an_argument_error() -> None:
-    """A seed §8 argument given twice is a SkillArgumentError naming skill and argument."""
+    """An argument given twice is a SkillArgumentError naming skill and argument."""
     with pytest.raises(SkillArgumentError) as caught:
         parse_skill('ppgoto{place="a", place="b"}')
     err = caught.value
@@ -273,13 +273,13 @@ def test_duplicate_argument_is_an_argument_error() -> None:
 
 
 def test_non_string_is_a_skill_error() -> None:
-    """A seed §8 skill is a string; anything else is a SkillError, not a crash."""
+    """A skill is a string; anything else is a SkillError, not a crash."""
     with pytest.raises(SkillError, match="must be a string, got int"):
         parse_skill(42)  # type: ignore[arg-type]
 
 
 def test_errors_are_value_errors_and_pickle() -> None:
-    """Seed §8 skill errors are ValueErrors and survive pickling (process pools)."""
+    """skill errors are ValueErrors and survive pickling (process pools)."""
     assert issubclass(SkillSyntaxError, SkillError)
     assert issubclass(SkillArgumentError, SkillError)
     assert issubclass(SkillError, ValueError)
@@ -302,7 +302,7 @@ def _padded(length: int) -> str:
 
 
 def test_length_limit_accepts_exactly_1024() -> None:
-    """Seed §7.1 limits messages to 1 KB: a 1024-character skill string is fine."""
+    """limits messages to 1 KB: a 1024-character skill string is fine."""
     text = _padded(MAX_SKILL_LENGTH)
     assert MAX_SKILL_LENGTH == 1024
     assert len(text) == 1024
@@ -310,7 +310,7 @@ def test_length_limit_accepts_exactly_1024() -> None:
 
 
 def test_length_limit_rejects_1025() -> None:
-    """Seed §7.1: one character over 1 KB is a syntax error at the first extra character."""
+    """docs/protocol.md: one character over 1 KB is a syntax error at the first extra character."""
     text = _padded(MAX_SKILL_LENGTH + 1)
     with pytest.raises(SkillSyntaxError) as caught:
         parse_skill(text)
@@ -320,7 +320,7 @@ def test_length_limit_rejects_1025() -> None:
 
 
 def test_length_limit_message_is_short() -> None:
-    """A huge seed §8 string gives an excerpt around the caret, not the whole text."""
+    """A huge string gives an excerpt around the caret, not the whole text."""
     text = "x" * 100_000
     with pytest.raises(SkillSyntaxError) as caught:
         parse_skill(text)
@@ -340,7 +340,7 @@ def _argument_error(text: str) -> SkillArgumentError:
 
 
 def test_unknown_skill_lists_the_known_ones() -> None:
-    """A skill not in seed §8 is rejected with the list of known skills."""
+    """A skill not in docs/protocol.md is rejected with the list of known skills."""
     err = _argument_error('pgoto{place="C-BS-I"}')
     assert err.skill == "pgoto"
     assert err.argument is None
@@ -350,12 +350,12 @@ def test_unknown_skill_lists_the_known_ones() -> None:
 
 
 def test_skill_names_are_case_sensitive() -> None:
-    """Seed §8 skill names are Lua identifiers: PPGOTO is not ppgoto."""
+    """skill names are Lua identifiers: PPGOTO is not ppgoto."""
     assert "did you mean 'ppgoto'" in str(_argument_error('PPGOTO{place="x"}'))
 
 
 def test_unknown_argument_lists_the_allowed_ones() -> None:
-    """An argument the seed §8 skill does not take is rejected, listing the allowed ones."""
+    """An argument the skill does not take is rejected, listing the allowed ones."""
     err = _argument_error('get_product_from{place="C-BS", sid="output"}')
     assert (err.skill, err.argument) == ("get_product_from", "sid")
     assert "allowed arguments: place, shelf, side" in str(err)
@@ -374,7 +374,7 @@ def test_unknown_argument_lists_the_allowed_ones() -> None:
     ],
 )
 def test_missing_required_argument(text: str, argument: str) -> None:
-    """Every required seed §8 argument must be given; the error names it."""
+    """Every required argument must be given; the error names it."""
     err = _argument_error(text)
     assert err.argument == argument
     assert f"missing required argument {argument!r}" in str(err)
@@ -386,27 +386,27 @@ def test_missing_required_argument(text: str, argument: str) -> None:
 
 @pytest.mark.parametrize("team", ["CYAN", "cyan", "Cyan", "MAGENTA", "magenta", "mAgEnTa"])
 def test_drive_into_field_team_any_case(team: str) -> None:
-    """Seed §8 drive_into_field: team is CYAN or MAGENTA, normalised to upper case."""
+    """drive_into_field: team is CYAN or MAGENTA, normalised to upper case."""
     call = parse_and_validate(f'drive_into_field{{team="{team}"}}')
     assert call.args["team"] == team.upper()
 
 
 @pytest.mark.parametrize("team", ["BLUE", "", "C", "CYAN ", "cyan\t"])
 def test_drive_into_field_team_must_be_a_team(team: str) -> None:
-    """Seed §8 drive_into_field: any team other than CYAN/MAGENTA is rejected."""
+    """drive_into_field: any team other than CYAN/MAGENTA is rejected."""
     err = _argument_error(f"drive_into_field{{team='{team}'}}")
     assert err.argument == "team"
     assert "CYAN, MAGENTA" in str(err)
 
 
 def test_drive_into_field_team_must_be_a_string() -> None:
-    """Seed §8 drive_into_field: team is a string, not a number or boolean."""
+    """drive_into_field: team is a string, not a number or boolean."""
     assert "got number 1" in str(_argument_error("drive_into_field{team=1}"))
     assert "got boolean true" in str(_argument_error("drive_into_field{team=true}"))
 
 
 def test_drive_into_field_wait_defaults_to_zero() -> None:
-    """Seed §8 drive_into_field: wait is optional, 0.0 seconds when left out."""
+    """drive_into_field: wait is optional, 0.0 seconds when left out."""
     call = parse_and_validate('drive_into_field{team="CYAN"}')
     assert call.args["wait"] == 0.0
     assert type(call.args["wait"]) is float
@@ -417,7 +417,7 @@ def test_drive_into_field_wait_defaults_to_zero() -> None:
     ("literal", "value"), [("0", 0.0), ("3", 3.0), ("2.5", 2.5), ("300", 300.0), ("-0.0", 0.0)]
 )
 def test_drive_into_field_wait_is_a_float_in_range(literal: str, value: float) -> None:
-    """Seed §8 drive_into_field: wait is a real number of seconds, int or float, 0 to 300."""
+    """drive_into_field: wait is a real number of seconds, int or float, 0 to 300."""
     call = parse_and_validate(f'drive_into_field{{team="CYAN", wait={literal}}}')
     assert call.args["wait"] == value
     assert type(call.args["wait"]) is float
@@ -426,7 +426,7 @@ def test_drive_into_field_wait_is_a_float_in_range(literal: str, value: float) -
 
 @pytest.mark.parametrize("literal", ["-1", "-0.001", "300.5", "301", "1e9", '"3"', "true"])
 def test_drive_into_field_wait_rejected(literal: str) -> None:
-    """Seed §8 drive_into_field: a wait that is negative, over 300 or not a number fails."""
+    """drive_into_field: a wait that is negative, over 300 or not a number fails."""
     err = _argument_error(f'drive_into_field{{team="CYAN", wait={literal}}}')
     assert err.argument == "wait"
     assert "from 0 to 300" in str(err)
@@ -436,14 +436,14 @@ def test_drive_into_field_wait_rejected(literal: str) -> None:
 
 
 def test_ppgoto_place_is_kept_verbatim() -> None:
-    """Seed §8 ppgoto: place is any node name; existence is the simulator's concern."""
+    """ppgoto: place is any node name; existence is the simulator's concern."""
     call = parse_and_validate("ppgoto{place='no-such-node'}")
     assert call == SkillCall("ppgoto", {"place": "no-such-node"})
 
 
 @pytest.mark.parametrize("literal", ['""', '"  "', "3", "true"])
 def test_ppgoto_place_must_be_a_non_empty_string(literal: str) -> None:
-    """Seed §8 ppgoto: place must be a non-empty string."""
+    """ppgoto: place must be a non-empty string."""
     err = _argument_error(f"ppgoto{{place={literal}}}")
     assert (err.skill, err.argument) == ("ppgoto", "place")
     assert "non-empty string" in str(err)
@@ -454,14 +454,14 @@ def test_ppgoto_place_must_be_a_non_empty_string(literal: str) -> None:
 
 @pytest.mark.parametrize(("given", "expected"), [("left", "LEFT"), ("Middle", "MIDDLE")])
 def test_get_product_from_shelf_upper_case(given: str, expected: str) -> None:
-    """Seed §8 get_product_from: shelf is LEFT, MIDDLE or RIGHT, upper-cased."""
+    """get_product_from: shelf is LEFT, MIDDLE or RIGHT, upper-cased."""
     call = parse_and_validate(f'get_product_from{{place="C-CS1", shelf="{given}"}}')
     assert call.args == {"place": "C-CS1", "shelf": expected}
 
 
 @pytest.mark.parametrize(("given", "expected"), [("OUTPUT", "output"), ("Input", "input")])
 def test_get_product_from_side_lower_case(given: str, expected: str) -> None:
-    """Seed §8 get_product_from: side is input or output, lower-cased."""
+    """get_product_from: side is input or output, lower-cased."""
     call = parse_and_validate(f'get_product_from{{place="C-BS", side="{given}"}}')
     assert call.args == {"place": "C-BS", "side": expected}
 
@@ -471,7 +471,7 @@ def test_get_product_from_side_lower_case(given: str, expected: str) -> None:
     [('shelf="TOP"', "shelf"), ('side="middle"', "side"), ("shelf=1", "shelf")],
 )
 def test_get_product_from_bad_values(args: str, argument: str) -> None:
-    """Seed §8 get_product_from: shelf and side take only their listed values."""
+    """get_product_from: shelf and side take only their listed values."""
     err = _argument_error(f'get_product_from{{place="C-CS1", {args}}}')
     assert err.argument == argument
     assert "LEFT, MIDDLE, RIGHT" in str(err) or "input, output" in str(err)
@@ -485,7 +485,7 @@ def test_get_product_from_bad_values(args: str, argument: str) -> None:
     ],
 )
 def test_get_product_from_needs_exactly_one_of_shelf_and_side(text: str) -> None:
-    """Seed §8 get_product_from: either a shelf spot or a conveyor side, not both, not neither."""
+    """get_product_from: either a shelf spot or a conveyor side, not both, not neither."""
     err = _argument_error(text)
     assert err.skill == "get_product_from"
     assert "exactly one of 'shelf'" in str(err)
@@ -496,14 +496,14 @@ def test_get_product_from_needs_exactly_one_of_shelf_and_side(text: str) -> None
 
 
 def test_bring_product_to_slide_defaults_to_false() -> None:
-    """Seed §8 bring_product_to: slide is optional and false when left out."""
+    """bring_product_to: slide is optional and false when left out."""
     call = parse_and_validate('bring_product_to{place="C-DS", side="INPUT"}')
     assert call.args == {"place": "C-DS", "side": "input", "slide": False}
     assert str(call) == 'bring_product_to{place="C-DS", side="input", slide=false}'
 
 
 def test_bring_product_to_slide_only_at_the_input() -> None:
-    """Seed §8 bring_product_to: slide=true goes with side="input" only."""
+    """bring_product_to: slide=true goes with side="input" only."""
     err = _argument_error('bring_product_to{place="C-RS1", side="output", slide=true}')
     assert (err.skill, err.argument) == ("bring_product_to", "slide")
     assert 'side="input"' in str(err)
@@ -513,14 +513,14 @@ def test_bring_product_to_slide_only_at_the_input() -> None:
 
 @pytest.mark.parametrize("literal", ['"true"', "1", "0"])
 def test_bring_product_to_slide_must_be_a_boolean(literal: str) -> None:
-    """Seed §8 bring_product_to: slide is a Lua boolean, not a string or number."""
+    """bring_product_to: slide is a Lua boolean, not a string or number."""
     err = _argument_error(f'bring_product_to{{place="C-RS1", side="input", slide={literal}}}')
     assert err.argument == "slide"
     assert "true or false" in str(err)
 
 
 def test_bring_product_to_side_values() -> None:
-    """Seed §8 bring_product_to: side is input or output."""
+    """bring_product_to: side is input or output."""
     err = _argument_error('bring_product_to{place="C-RS1", side="slide"}')
     assert err.argument == "side"
     assert "input, output" in str(err)
@@ -531,20 +531,20 @@ def test_bring_product_to_side_values() -> None:
 
 @pytest.mark.parametrize(("given", "expected"), [("open", "OPEN"), ("Close", "CLOSE")])
 def test_ax12gripper_command_upper_case(given: str, expected: str) -> None:
-    """Seed §8 ax12gripper: command is OPEN or CLOSE, upper-cased."""
+    """ax12gripper: command is OPEN or CLOSE, upper-cased."""
     assert parse_and_validate(f'ax12gripper{{command="{given}"}}').args == {"command": expected}
 
 
 @pytest.mark.parametrize("literal", ['"GRAB"', "true", '"ınput"'])
 def test_ax12gripper_command_rejected(literal: str) -> None:
-    """Seed §8 ax12gripper: no command but OPEN and CLOSE."""
+    """ax12gripper: no command but OPEN and CLOSE."""
     err = _argument_error(f"ax12gripper{{command={literal}}}")
     assert (err.skill, err.argument) == ("ax12gripper", "command")
     assert "OPEN, CLOSE" in str(err)
 
 
 def test_non_ascii_lookalikes_are_not_case_folded() -> None:
-    """Seed §8 values are ASCII: "rıght" (dotless i) is not RIGHT even though it upper-cases so."""
+    """values are ASCII: "rıght" (dotless i) is not RIGHT even though it upper-cases so."""
     assert "rıght".upper() == "RIGHT"
     err = _argument_error('get_product_from{place="C-CS1", shelf="rıght"}')
     assert err.argument == "shelf"
@@ -554,14 +554,14 @@ def test_non_ascii_lookalikes_are_not_case_folded() -> None:
 
 
 def test_validation_orders_arguments_as_the_seed_lists_them() -> None:
-    """Normalised seed §8 calls list arguments in §8 order, whatever order was given."""
+    """Normalised calls list arguments in §8 order, whatever order was given."""
     call = parse_and_validate('bring_product_to{slide=true, side="Input", place="C-RS2"}')
     assert str(call) == 'bring_product_to{place="C-RS2", side="input", slide=true}'
     assert list(call.args) == ["place", "side", "slide"]
 
 
 def test_validation_returns_a_new_call() -> None:
-    """validate_skill leaves the parsed seed §8 call as it was."""
+    """validate_skill leaves the parsed call as it was."""
     parsed = parse_skill('ax12gripper{command="open"}')
     validated = validate_skill(parsed)
     assert parsed.args == {"command": "open"}
@@ -570,7 +570,7 @@ def test_validation_returns_a_new_call() -> None:
 
 
 def test_equality_tells_argument_types_apart() -> None:
-    """Seed §8 arguments are typed: wait=1 differs from wait=1.0, slide=true from slide=1."""
+    """arguments are typed: wait=1 differs from wait=1.0, slide=true from slide=1."""
     assert SkillCall("x", {"wait": 1}) != SkillCall("x", {"wait": 1.0})
     assert SkillCall("x", {"slide": True}) != SkillCall("x", {"slide": 1})
     assert SkillCall("x", {"a": 1, "b": "c"}) == SkillCall("x", {"b": "c", "a": 1})
@@ -579,7 +579,7 @@ def test_equality_tells_argument_types_apart() -> None:
 
 
 def test_skill_call_copies_its_arguments() -> None:
-    """A seed §8 call owns its arguments: changing the dict passed in does not change it."""
+    """A call owns its arguments: changing the dict passed in does not change it."""
     args: dict[str, str | int | float | bool] = {"place": "C-BS"}
     call = SkillCall("ppgoto", args)
     args["place"] = "C-DS"
@@ -601,6 +601,6 @@ def test_skill_call_copies_its_arguments() -> None:
 def test_skill_call_rejects_what_cannot_be_printed(
     name: str, args: dict[str, object], error: type[Exception]
 ) -> None:
-    """A SkillCall is always printable as a seed §8 string, so bad names/values fail early."""
+    """A SkillCall is always printable as a string, so bad names/values fail early."""
     with pytest.raises(error):
         SkillCall(name, args)  # type: ignore[arg-type]

@@ -1,11 +1,11 @@
 """The `greedy` reference agent: incremental task choice, no long plans.
 
-In the spirit of the seed §10 CLIPS agent: whenever a robot is idle it takes
+In the spirit of the Carologistics CLIPS agent: whenever a robot is idle it takes
 the most valuable step that is feasible now, and the team's robots exclude
 each other from machines and products by reservations in the shared books
 (`greedy_world.Books`). A product in progress (`Job`) is not tied to a robot:
 its piece moves from machine to machine (BS, the ring stations in ring order,
-the cap station, the DS, seed Figure 4) and any free robot carries it on when
+the cap station, the DS; docs/rules.md §3) and any free robot carries it on when
 it waits at an output and its next machine is ready. A robot holding a
 product's piece carries it on as soon as it can; an idle robot chooses, in
 this order:

@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 BS_DISPENSING = frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"})
 SUPPLY_BASE = "BASE_RED"
-"""Colour of the bases fetched as additional bases: any colour serves (seed Figure 4)."""
+"""Colour of the bases fetched as additional bases: any colour serves (docs/rules.md §4)."""
 IDLE_RECHECK = 5.0
 """An idle robot chooses again after this many game seconds without news."""
 AVOID_FOR = 20.0
@@ -344,7 +344,7 @@ class GreedyTasks(TaskAgent):
 
     def _flush_with_held(self, robot: str, machine: str) -> Task:
         """Feed the held spare piece into a machine left prepared with an instruction
-        no product of ours can use: a DS cannot be unprepared (seed §2.2), a ring
+        no product of ours can use: a DS cannot be unprepared (docs/rules.md), a ring
         station mounts its ring on the spare and is free again."""
         books = self.books
         books.busy[machine] = "flush"

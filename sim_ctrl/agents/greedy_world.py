@@ -9,7 +9,7 @@ agent's own actions and from machine state changes: the products in progress
 is reserved for what, and travel-time estimates on the navgraph. The agent
 (`greedy.py`) and its tasks (`greedy_tasks.py`) read and update it; nothing
 here sends requests. Agents depend on `sim_ctrl.protocol` only, so the point
-values of seed Table 1 are restated here rather than imported from the
+values of the scoring table of docs/rules.md are restated here rather than imported from the
 simulator.
 """
 
@@ -57,7 +57,7 @@ class Step:
 
 @dataclass(eq=False)
 class Job:
-    """A product being built for an order (seed Figure 4): where its piece is."""
+    """A product being built for an order (docs/rules.md §4): where its piece is."""
 
     id: int
     order: Order
@@ -255,7 +255,7 @@ class Books:
 
     # ---- jobs -------------------------------------------------------------------
     def new_job(self, order: Order, world: World) -> Job | None:
-        """The production chain for `order` (seed Figure 4), or None if unknown parts."""
+        """The production chain for `order` (docs/rules.md §4), or None if unknown parts."""
         steps: list[Step] = []
         for color in order.ring_colors:
             rs = next(

@@ -1,4 +1,4 @@
-"""`create-sim-job`, `create-tournament` and `update-jobs` (seed §15.1):
+"""`create-sim-job`, `create-tournament` and `update-jobs` (README.md):
 put games into the work queue, and re-render pending ones after a template
 change.
 

@@ -142,7 +142,7 @@ def print_results(
         ),
     ] = None,
 ) -> None:
-    """Print a tournament's standings, games and unfinished jobs (seed §15.3)."""
+    """Print a tournament's standings, games and unfinished jobs (README.md)."""
     command = "print-results"
     with _store(db, command) as store:
         name = _tournament(store, tournament, command, db)

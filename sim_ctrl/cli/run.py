@@ -1,4 +1,4 @@
-"""`run-sim-jobs` (also `sim-ctrl run-sim-jobs`): play the queued games (seed §15.2).
+"""`run-sim-jobs` (also `sim-ctrl run-sim-jobs`): play the queued games (README.md).
 
 Parses the options, builds the renderer and the backend, calls
 `sim_ctrl.runner.controller.run_sim_jobs`, shows a progress line on stderr

@@ -1,4 +1,4 @@
-"""`run-game`: the per-game controller in the sim pod (the seed's run-game).
+"""`run-game`: the per-game controller in the sim pod (rc11-sim-ctrl's run-game).
 
 Connects to the refbox as a controller, waits until every team's agent is
 connected (or `--start-timeout` passes), starts the game, waits for its end

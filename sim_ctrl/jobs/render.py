@@ -53,7 +53,7 @@ from sim_ctrl.jobs.model import JobParams, TemplateParameter
 log = logging.getLogger(__name__)
 
 PARAMETER_TEMPLATE = "game.yaml.j2"
-"""The parameter template create-sim-job renders unless told otherwise (seed §13.3)."""
+"""The parameter template create-sim-job renders unless told otherwise (templates/README.md)."""
 TEAM_PREFIX = "team-"
 TEAM_SUFFIX = ".j2"
 MANIFEST_SUFFIX = ".yaml.j2"
@@ -121,8 +121,8 @@ class TemplateRenderer:
         if not self.templates_dir.is_dir():
             raise TemplateError(f"no templates folder {self.templates_dir}")
         self.kubernetes_version = kubernetes_version
-        # Jinja's default syntax settings (no trim_blocks), as the seed's
-        # templates expect (seed §13.3: Jinja "in the default configuration").
+        # Jinja's default syntax settings (no trim_blocks), as rc11-sim-ctrl's
+        # templates expect (templates/README.md: Jinja "in the default configuration").
         self.env = jinja2.Environment(
             loader=jinja2.FileSystemLoader(str(self.templates_dir)),
             undefined=jinja2.StrictUndefined,
@@ -178,7 +178,7 @@ class TemplateRenderer:
         *,
         template: str = PARAMETER_TEMPLATE,
     ) -> JobParams:
-        """Render the parameter template for one pairing (seed §15.1).
+        """Render the parameter template for one pairing (README.md).
 
         Args:
             tournament_name, team_cyan, team_magenta: the only three variables
@@ -456,7 +456,7 @@ def _validator(desired: str, kind: str, api_version: str, what: str) -> tuple[An
 
 
 def _parameters_from_docs(name: str, docs: list[Any]) -> list[TemplateParameter]:
-    """Check the parameter document's structure (seed §13.3) and read its entries."""
+    """Check the parameter document's structure (templates/README.md) and read its entries."""
     if len(docs) != 2:
         raise TemplateError(
             f"{name} must render two YAML documents (metadata, then parameters), not {len(docs)}"
@@ -501,7 +501,7 @@ def _parameters_from_docs(name: str, docs: list[Any]) -> list[TemplateParameter]
     if not any(p.sufficient_containers for p in parameters):
         raise TemplateError(
             f"{name}: no parameter entry names sufficient_containers, so nothing would "
-            "tell when the game is over (the seed's sim-refbox entry has [run-game])"
+            "tell when the game is over (rc11-sim-ctrl's sim-refbox entry has [run-game])"
         )
     return parameters
 

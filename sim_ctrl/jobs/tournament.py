@@ -1,5 +1,5 @@
 """Creating jobs: single games, tournament schedules, and re-rendering
-pending jobs after a template change (seed §15.1).
+pending jobs after a template change (README.md).
 
 Called by the create-sim-job, create-tournament and update-jobs commands
 (`sim_ctrl.cli.create`). Every function renders and checks everything first
@@ -84,7 +84,7 @@ def schedule(
     rng: random.Random | None = None,
 ) -> list[Game]:
     """Every ordered pair of distinct teams (each pairing with both colours),
-    `iterations` times (seed §15.1.2): n·(n-1)·iterations games.
+    `iterations` times (README.md): n·(n-1)·iterations games.
 
     Per iteration, each unordered pair gets one seed from `rng` (all drawn
     first, in team order, so --shuffle does not change the seeds);
@@ -138,7 +138,7 @@ def create_sim_job(
     dry_run: bool = False,
     template: str = PARAMETER_TEMPLATE,
 ) -> Job:
-    """Create one game job of `tournament` (seed §15.1.1); an existing
+    """Create one game job of `tournament` (README.md); an existing
     tournament gets one more job, numbered after its last.
 
     Args:
@@ -189,7 +189,7 @@ def create_tournament(
     dry_run: bool = False,
     template: str = PARAMETER_TEMPLATE,
 ) -> list[Job]:
-    """Create a whole tournament (seed §15.1.2): `schedule` turned into jobs
+    """Create a whole tournament (README.md): `schedule` turned into jobs
     T:000001:A-vs-B, ... in schedule order, stored in one `add_jobs` call.
 
     Args:

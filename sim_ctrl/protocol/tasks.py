@@ -3,7 +3,7 @@
 `TaskAgent` keeps a typed `World` from the referee's notifications and runs,
 for every robot, a generator that yields
 `Action`s — run a skill, prepare a machine and verify it (resending lost
-prepares, seed §7.1.2), wait for a condition, take a lock — and resumes it
+prepares, docs/protocol.md), wait for a condition, take a lock — and resumes it
 with the outcome; a failed action is thrown into the generator as
 `ActionFailed`. Subclasses decide what each idle robot does next
 (`next_task`). The same agent runs in process (the simulator calls `step`)
@@ -37,7 +37,7 @@ class Action:
 
 @dataclass
 class Skill(Action):
-    """Run a seed §8 skill string; resumes with "" on FINAL, fails on FAILED."""
+    """Run a skill string; resumes with "" on FINAL, fails on FAILED."""
 
     robot: str
     text: str

@@ -133,5 +133,5 @@ def machine_names(team: Team) -> list[str]:
 
 
 def robot_name(team: Team, number: int) -> str:
-    """Robots are named as in the seed's templates: C-R1 … C-R3, M-R1 … M-R3."""
+    """Robots are named as in rc11-sim-ctrl's templates: C-R1 … C-R3, M-R1 … M-R3."""
     return f"{team.prefix}-R{number}"

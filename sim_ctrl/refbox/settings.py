@@ -17,9 +17,9 @@ from typing import Any
 import yaml
 
 DEFAULT_PORT = 4444
-"""The seed's refbox service port."""
+"""rc11-sim-ctrl's refbox service port."""
 DEFAULT_KEY = "randomkey"
-"""The crypto key a team fragment gets when it sets none (seed §13.3)."""
+"""The crypto key a team fragment gets when it sets none (templates/README.md)."""
 ENV_PREFIX = "RCLL_REFBOX_"
 
 

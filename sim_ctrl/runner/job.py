@@ -84,7 +84,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 REPORT_CONTAINER = "run-game"
-"""The container whose output ends with the game report (seed §13.1)."""
+"""The container whose output ends with the game report (templates/README.md)."""
 WAIT_SLICE_SECONDS = 0.1
 """Wall seconds per backend.wait call: how quickly a crash or an abort is noticed."""
 LOG_TAIL_LINES = 4
@@ -338,7 +338,7 @@ def _wait_for_game(
 
 
 def _pods_of(waited: WaitOutcome, sufficient: list[str]) -> set[str]:
-    """The pods holding sufficient containers: the sim pod, off limits for teams (seed §13.1)."""
+    """The pods holding sufficient containers: the sim pod, off limits for teams."""
     if not sufficient:
         return set()
     return {c.pod for c in waited.containers if c.key in sufficient or c.container in sufficient}

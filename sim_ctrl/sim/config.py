@@ -1,7 +1,7 @@
 """Every tunable number of the simulated game, in one place, with its unit.
 
 `RulesConfig` is what a game is played with; its defaults are the competition
-rules and the decisions in `shared/rules/rcll-production.md` (cited per
+rules and the decisions in `docs/rules.md` (cited per
 field). A tournament or a test changes a field with `RulesConfig(**overrides)`
 or `RulesConfig.from_dict`; the report records the whole configuration.
 """
@@ -40,23 +40,23 @@ class RulesConfig:
     output_transfer_time: float = 1.0
     """PROCESSED to READY-AT-OUTPUT: the conveyor moving the piece, game seconds."""
     down_duration: tuple[int, int] = (30, 60)
-    """Planned maintenance length, uniform integer range in game seconds (seed §2.2.1)."""
+    """Planned maintenance length, uniform integer range in game seconds (docs/rules.md)."""
     max_loaded_bases: int = 3
     """Additional bases an RS slide holds; one more breaks it (§3.6, §3.7 item 7)."""
     shelf_slots: int = 3
-    """Cap carriers on a cap-station shelf, refilled when all are taken (seed §2.2)."""
+    """Cap carriers on a cap-station shelf, refilled when all are taken (docs/rules.md)."""
     cs1_cap_color: str = "CAP_GREY"
-    """Caps on the CS1 shelf (seed §2.2, [SIM] convention)."""
+    """Caps on the CS1 shelf (docs/rules.md, [SIM] convention)."""
     cs2_cap_color: str = "CAP_BLACK"
-    """Caps on the CS2 shelf (seed §2.2, [SIM] convention)."""
+    """Caps on the CS2 shelf (docs/rules.md, [SIM] convention)."""
     carrier_base_color: str = "BASE_CLEAR"
     """Base colour of the shelf's cap carriers; no order asks for it ([RB] §5.2.3)."""
 
-    # --- communication (seed §7.1) ---
+    # --- communication (docs/protocol.md) ---
     prepare_loss_probability: float = 0.1
-    """Chance that a prepare message is lost and has no effect (seed §7.1)."""
+    """Chance that a prepare message is lost and has no effect (docs/protocol.md)."""
 
-    # --- robots (seed §8) ---
+    # --- robots (docs/protocol.md) ---
     robot_speed: float = 0.6
     """Mean driving speed along the navgraph, metres per game second."""
     travel_noise: Range = (0.9, 1.3)

@@ -461,7 +461,7 @@ class CapStation(Machine):
         }
 
     def take_from_shelf(self, spot: ShelfSpot) -> Workpiece | None:
-        """Take the carrier at `spot`; an empty shelf is refilled (seed §2.2)."""
+        """Take the carrier at `spot`; an empty shelf is refilled (docs/rules.md)."""
         piece = self.shelf.get(spot)
         if piece is None:
             return None

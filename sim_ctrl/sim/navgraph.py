@@ -1,10 +1,10 @@
-"""The navigation graph robots drive on (seed §7.2).
+"""The navigation graph robots drive on (docs/protocol.md).
 
 Nodes are points of interest (one per machine side, each team's field entry
 and start spots) and travel waypoints on the lanes between the zones; edges
 are straight segments that keep a robot of ROBOT_RADIUS clear of every machine
 and cost their length in metres. Paths are searched with A* and a
-straight-line heuristic, as the seed's `search_path` service does;
+straight-line heuristic, as rc11-sim-ctrl's `search_path` service does;
 `pairwise_costs` is its `get_pairwise_costs`.
 
 The simulator's `Game` builds one graph per game from `field.place_machines`;
@@ -233,7 +233,7 @@ class NavGraph:
         return min(self.nodes.values(), key=lambda n: math.hypot(n.x - x, n.y - y)).name
 
     def search_path(self, start: str, goal: str) -> Path:
-        """The shortest path between two nodes (A*, straight-line heuristic; seed §7.2.2).
+        """The shortest path between two nodes (A*, straight-line heuristic; docs/protocol.md).
 
         Machine sides and start spots may be the start or the goal but are never
         passed through.
@@ -277,7 +277,7 @@ class NavGraph:
         raise NavGraphError(f"no path from {start!r} to {goal!r}")
 
     def search_path_from_pose(self, x: float, y: float, goal: str) -> Path:
-        """The shortest path from an arbitrary position to a node (seed §7.2.2).
+        """The shortest path from an arbitrary position to a node (docs/protocol.md).
 
         The path starts at the nearest node that a straight segment from (x, y)
         reaches without touching a machine (start nodes only count for a
@@ -328,7 +328,7 @@ class NavGraph:
         return dist[b]
 
     def pairwise_costs(self, names: Sequence[str]) -> list[tuple[str, str, float]]:
-        """Costs between all ordered pairs of distinct nodes (seed §7.2.2 get_pairwise_costs).
+        """Costs between all ordered pairs of distinct nodes (get_pairwise_costs).
 
         Args:
             names: Node names; repeated names count once.

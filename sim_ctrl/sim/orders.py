@@ -49,7 +49,7 @@ class Order:
     quantity_requested: int
     base_color: BaseColor
     ring_colors: tuple[RingColor, ...]
-    """Bottom to top; distinct colours (seed §2.4)."""
+    """Bottom to top; distinct colours (docs/rules.md)."""
     cap_color: CapColor
     delivery_period: tuple[int, int]
     """(start, end) of the delivery window, inclusive (rules §7.4)."""

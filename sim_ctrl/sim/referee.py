@@ -161,7 +161,7 @@ class Referee:
         if machine is None:
             raise RequestError(msg.INVALID_PARAMS, f"unknown machine {short_repr(name)}")
         if machine.team is not team:
-            # Rejected, no penalty (rules §3.2.3).
+            # Rejected, no penalty (docs/rules.md §3).
             raise RequestError(msg.FORBIDDEN, f"Prepare received for invalid machine {name}")
         instruction: dict[str, Any] = {}
         side = _enum_param(params, "side", [str(s) for s in MachineSide])
@@ -185,7 +185,7 @@ class Referee:
         self._require_running()
         game = self.game
         if game.engine.chance(game.config.prepare_loss_probability):
-            # Seed §7.1: 10 % of broadcasts are lost; the agent sees it only in
+            # docs/protocol.md: 10 % of broadcasts are lost; the agent sees it only in
             # the machine state.
             game.log_event("prepare_lost", machine=machine.name, **instruction)
             return {"sent": True}

@@ -1,8 +1,8 @@
-"""Robots and the seed §8 skills they execute.
+"""Robots and the skills they execute.
 
 A `Robot` runs one skill at a time as an engine process: `drive_into_field`,
 `ppgoto`, `get_product_from`, `bring_product_to` and `ax12gripper`, given as
-the seed's skill strings. Durations are drawn from the rules configuration
+rc11-sim-ctrl's skill strings. Durations are drawn from the rules configuration
 (uncontrollable for the agents), grabs can miss and puts can drop. A machine
 side (and a team's field entry) holds one robot at a time, of either team: a
 robot that finds it taken waits nearby and fails after a timeout. The `Game`

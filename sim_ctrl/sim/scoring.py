@@ -1,14 +1,14 @@
-"""Points: the seed's Table 1 with our decisions, delivery resolution, the scoreboard.
+"""Points: the scoring table of docs/rules.md §6, delivery resolution, the scoreboard.
 
 The simulator's `Game` calls `resolve_delivery` when a delivery station
 finishes (PROCESSED) with the workpiece it held, `additional_base_entry` when a
 base is fed into a ring station, and `obstruction_entry` when a team feeds an
 opponent's machine; it records every returned (points, reason) pair on its
-`Scoreboard`. The values are rules (seed Table 1, rules §7.1), not tunables, so
+`Scoreboard`. The values are rules (docs/rules.md §6, rules §7.1), not tunables, so
 they are constants here and not fields of `RulesConfig`.
 
 Deviations from refbox 1.1.0, per "Decisions for our simulator" in
-`shared/rules/rcll-production.md`: every ring scores its CC step (no
+`docs/rules.md`: every ring scores its CC step (no
 de-duplication, overriding §7.5), a delivered intermediate product scores 0,
 obstruction is -20, and there are no pending reports and no gate-0 wildcard.
 """
@@ -28,7 +28,7 @@ from sim_ctrl.sim.orders import ORDER_BASE_COLORS, Order
 
 log = logging.getLogger(__name__)
 
-# --- seed Table 1 / rules §7.1 ---
+# --- the scoring table of docs/rules.md / rules §7.1 ---
 ADDITIONAL_BASE_POINTS = 2
 """Feeding an additional base into a ring station, paid at once (rules §7.2)."""
 CC_STEP_POINTS: dict[int, int] = {0: 5, 1: 10, 2: 20}
@@ -45,11 +45,11 @@ WRONG_DELIVERY_POINTS = 1
 MAX_LATENESS = 10
 """Seconds after the window end during which the delayed formula applies."""
 LATENESS_STEP_POINTS = 1.5
-"""Points lost per full second late: the seed's ⌊15 − ⌊T_d − T_e⌋·1.5 + 5⌋."""
+"""Points lost per full second late: the competition's ⌊15 − ⌊T_d − T_e⌋·1.5 + 5⌋."""
 OBSTRUCTION_POINTS = -20
 """Feeding a workpiece into a machine of the opposing team."""
 FALSE_DELIVERY_POINTS = 0
-"""Delivering an intermediate product (seed Table 1 "False delivery")."""
+"""Delivering an intermediate product (docs/rules.md §6, "False delivery")."""
 
 PRODUCTION_PHASE = "PRODUCTION"
 
@@ -298,7 +298,7 @@ def additional_base_entry(machine: str) -> tuple[int, str]:
 
 
 def obstruction_entry(machine: str) -> tuple[int, str]:
-    """The −20 for the team that fed a workpiece into opponent machine `machine` (seed Table 1)."""
+    """The −20 for the team that fed a workpiece into opponent machine `machine` (rules §6)."""
     return OBSTRUCTION_POINTS, f"Obstruction: workpiece fed into opponent machine {machine}"
 
 

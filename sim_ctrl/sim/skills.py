@@ -1,6 +1,6 @@
 """Skill strings as the robots receive them: parse, check and print them back.
 
-Agents command a robot with the seed's Lua skill strings (seed §8), such as
+Agents command a robot with the Lua skill strings (docs/protocol.md), such as
 ``bring_product_to{place="C-RS1", side="input", slide=true}``. The simulated
 robot calls `parse_and_validate` on every string it is sent and executes the
 returned `SkillCall`; a `SkillError` is the agent's fault and becomes a failed
@@ -32,7 +32,7 @@ ArgValue = str | int | float | bool
 """What a skill argument can hold: a Lua string, number or boolean."""
 
 MAX_SKILL_LENGTH = 1024
-"""Longest accepted skill string, characters: a message is limited to 1 KB (seed §7.1)."""
+"""Longest accepted skill string, characters: a message is limited to 1 KB (docs/protocol.md)."""
 
 MAX_WAIT = 300.0
 """Longest `wait` of drive_into_field, seconds; more is taken to be an agent bug."""
@@ -170,13 +170,13 @@ def parse_skill(text: str) -> SkillCall:
             text,
             MAX_SKILL_LENGTH,
             f"skill string is {len(text)} characters long, "
-            f"the limit is {MAX_SKILL_LENGTH} (seed §7.1)",
+            f"the limit is {MAX_SKILL_LENGTH} (docs/protocol.md)",
         )
     return _Parser(text).call()
 
 
 def validate_skill(call: SkillCall) -> SkillCall:
-    """Check a parsed call against the seed §8 skills and normalise it.
+    """Check a parsed call against the skills and normalise it.
 
     Normalisation upper-cases `team`, `shelf` and `command`, lower-cases
     `side`, makes `wait` a float, adds the defaults ``wait=0.0`` and
@@ -552,7 +552,7 @@ def _check_bring_product_to(args: Mapping[str, ArgValue]) -> None:
 _PLACE = _Arg("string", required=True)
 _SIDES = tuple(side.value.lower() for side in MachineSide)
 
-# The skill table of seed §8, arguments in the order §8 writes them.
+# The skill table of docs/protocol.md, arguments in the order §8 writes them.
 _SPECS: Mapping[str, Mapping[str, _Arg]] = {
     "drive_into_field": {
         "team": _Arg(
@@ -582,4 +582,4 @@ _COMBINATION_CHECKS: Mapping[str, tuple[Callable[[Mapping[str, ArgValue]], None]
 }
 
 KNOWN_SKILLS: frozenset[str] = frozenset(_SPECS)
-"""The skill names of seed §8 that robots execute."""
+"""The skill names of docs/protocol.md that robots execute."""

@@ -24,7 +24,7 @@ class JobState(StrEnum):
 
 @dataclass
 class TemplateParameter:
-    """One manifest to render for a game (seed §13.3: {template, vars, sufficient_containers})."""
+    """One manifest to render for a game: {template, vars, sufficient_containers}."""
 
     template: str
     vars: dict[str, Any] = field(default_factory=dict)

@@ -1,4 +1,4 @@
-# PDDL operator -> skill string template for our domain (seed §9.3, skills seed §8).
+# PDDL operator -> skill string template for our domain (skills docs/protocol.md).
 #
 # Read by sim_ctrl.agents.pddl.mapping (ActionMapping.packaged); the syntax is
 # described in that module's docstring. Keys are lower-case operator names as
@@ -17,7 +17,7 @@
 #
 # The prepare actions (prepare-bs, prepare-rs, prepare-cs, prepare-ds) are not
 # skills and are deliberately absent: the agent sends them to the referee as
-# prepare_machine requests, the second dispatcher of seed §9.3.
+# prepare_machine requests, the second dispatcher of ROSPlan.
 #
 # Templates are single-quoted: they contain double quotes, and a plain scalar
 # would break on a ": " or " #" added later.

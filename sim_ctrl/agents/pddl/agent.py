@@ -1,4 +1,4 @@
-"""The `pddl` reference agent: plan with PDDL, dispatch as ROSPlan does (seed §9).
+"""The `pddl` reference agent: plan with PDDL, dispatch as ROSPlan does.
 
 Goal selection. Each idle robot gets a goal, chosen the way a human would:
 deliver the order worth most points per second that can still make its
@@ -6,10 +6,10 @@ window, or get one ready (buffer a cap at a CS, load a base onto an RS
 slide), or clear a machine a failed plan left PREPARED.
 
 Planning. The goal, the world state and the agent's own bookkeeping (the
-knowledge base of seed §9.2) become a PDDL problem over ``domain.pddl``
+knowledge base of ROSPlan) become a PDDL problem over ``domain.pddl``
 (`problem.py`) for that robot; pyperplan plans it in process (`planner.py`).
 
-Dispatch (seed §9.3). The robot's task coroutine runs the plan step by step:
+Dispatch. The robot's task coroutine runs the plan step by step:
 
 - skill operators go through the action mapping (`mapping.py`,
   ``action_mapping.yaml``) to a skill string: `Skill`;
@@ -127,7 +127,7 @@ EXCLUSIVE_PROPERTIES = frozenset({"mps", "entry"})
 
 
 class PddlAgent(GoalSelection, Dispatcher):
-    """Plans each robot's goal with pyperplan and dispatches it (seed §9).
+    """Plans each robot's goal with pyperplan and dispatches it.
 
     Args:
         mapping: PDDL operator to skill string; None for the packaged one.
@@ -187,7 +187,7 @@ class PddlAgent(GoalSelection, Dispatcher):
             # stations' caps for most of the game and starve the C0 orders.
             self.max_ring_jobs = 1
 
-    # ---- knowledge base updating (seed §9.2) ------------------------------
+    # ---- knowledge base updating ------------------------------
     def _sync(self) -> None:
         """Fold the machine states into our own counts (a BROKEN machine loses all)."""
         world = self.world
@@ -256,7 +256,7 @@ class PddlAgent(GoalSelection, Dispatcher):
         )
 
     def _run(self, job: Job) -> Task:
-        """The robot's task: plan, dispatch, replan on failure (seed §9.3)."""
+        """The robot's task: plan, dispatch, replan on failure."""
         world = self.world
         assert world is not None
         try:

@@ -1,4 +1,4 @@
-"""Dispatch of the `pddl` agent: run a plan's steps as skills, prepares and waits (seed §9.3).
+"""Dispatch of the `pddl` agent: run a plan's steps as skills, prepares and waits.
 
 - skill operators go through the action mapping (`mapping.py`,
   ``action_mapping.yaml``) to a skill string: `Skill`;
@@ -137,7 +137,7 @@ class Dispatcher(TaskAgent):
     prepared_by: dict[str, set[str]]
     parking_robots: set[str]
 
-    # ---- dispatching (seed §9.3) --------------------------------------------
+    # ---- dispatching --------------------------------------------
     def _name(self, job: Job, obj: str) -> str:
         assert job.problem is not None
         return job.problem.names.get(obj, obj.upper())

@@ -1,9 +1,9 @@
 ; rcll-production-strips: the RCLL production phase for the `pddl` agent.
 ;
-; Follows the seed's §8 operators (enter-field, move, wp-get-shelf, wp-get,
+; Follows the skill operators of rc11-sim-ctrl's PDDL domain (enter-field, move, wp-get-shelf, wp-get,
 ; wp-put, wp-put-slide-cc, wp-discard: same names and parameter lists, which
-; action_mapping.yaml turns into skill strings, seed §9.3) and the machine
-; model of the seed's §9.4 ROSPlan domain: prepare actions (prepare-bs,
+; action_mapping.yaml turns into skill strings) and the machine
+; model of rc11-sim-ctrl's ROSPlan domain: prepare actions (prepare-bs,
 ; prepare-cs-retrieve, prepare-cs-mount, prepare-rs, prepare-ds), machine
 ; processes, ring-num counters for the ring station slides, order facts.
 ;
@@ -96,7 +96,7 @@
     (wp-rings ?wp - workpiece ?n - ring-num)
     (wp-cap-color ?wp - workpiece ?cap - cap-color))
 
-  ; ---- robots (skills, seed §8) ---------------------------------------
+  ; ---- robots (skills, docs/protocol.md) ---------------------------------------
   (:action enter-field
     :parameters (?r - robot ?team-color - team-color)
     :precondition (and (robot-waiting ?r) (robot-team ?r ?team-color))

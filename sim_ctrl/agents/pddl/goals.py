@@ -1,4 +1,4 @@
-"""Goal selection of the `pddl` agent: which goal an idle robot works on next (seed §9).
+"""Goal selection of the `pddl` agent: which goal an idle robot works on next.
 
 Chosen the way a human would: deliver the order worth most points per second
 that can still make its window, or get one ready (buffer a cap at a CS, load
@@ -66,9 +66,9 @@ HOLD_LIMIT = 120.0
 """Start an order at most this long before its window would let us deliver it:
 a finished product waits in a robot's gripper, and that robot does nothing."""
 STEP_POINTS = {0: 5, 1: 10, 2: 20}
-"""Ring step points by additional bases of the colour (seed Table 1)."""
+"""Ring step points by additional bases of the colour (docs/rules.md §6)."""
 PRE_CAP_POINTS = {1: 10, 2: 30, 3: 80}
-"""Pre-cap points by the number of rings (seed Table 1)."""
+"""Pre-cap points by the number of rings (docs/rules.md §6)."""
 
 # ---- goal limits ------------------------------------------------------------
 MAX_SLIDE_RUNS = 1
@@ -80,7 +80,7 @@ MAX_RING_JOBS = 2
 each holds a robot for minutes and a cap from the start, so one robot stays free
 for caps, bases and C0 orders."""
 MAX_SLIDE = 3
-"""Most additional bases an RS may hold; a fourth breaks it (seed §2.2)."""
+"""Most additional bases an RS may hold; a fourth breaks it (docs/rules.md)."""
 
 
 @dataclass
@@ -118,7 +118,7 @@ class Pending:
 
 
 def order_value(world: World, order: Order, on_time: bool) -> int:
-    """Points a delivery of `order` earns (seed Table 1; additional bases aside)."""
+    """Points a delivery of `order` earns (docs/rules.md §6; additional bases aside)."""
     rings = sum(STEP_POINTS.get(world.ring_requirements.get(c, 0), 5) for c in order.ring_colors)
     pre_cap = PRE_CAP_POINTS.get(len(order.ring_colors), 0)
     return rings + pre_cap + 10 + (20 if on_time else 5)
@@ -183,7 +183,7 @@ class GoalSelection(TaskAgent):
     overtime: float
     max_ring_jobs: int
 
-    # ---- what the other robots' plans will do (seed §9.2) -------------------
+    # ---- what the other robots' plans will do -------------------
     def pending(self, exclude: str | None = None) -> Pending:
         """What the other robots' remaining plans will do (all robots if None)."""
         world = self.world
@@ -261,7 +261,7 @@ class GoalSelection(TaskAgent):
         return self.cooldown.get(key, -math.inf) > self.world.time
 
     def choose_goal(self, robot: str) -> Goal | None:
-        """The most useful goal for `robot` now, or None (seed §9: goal selection)."""
+        """The most useful goal for `robot` now, or None (goal selection)."""
         world = self.world
         assert world is not None
         if not world.machines:

@@ -2,13 +2,13 @@
 
 The PDDL agent's dispatcher calls `ActionMapping.translate` for each action of
 a plan that a robot executes: it passes the operator name and the parameter
-bindings, and sends the returned skill string (seed §8) to the robot. This is
-the translation of the seed's ``rosplan_interface_behaviorengine`` (seed
-§9.3): a mapping from operator name to a skill string template, loaded from
+bindings, and sends the returned skill string (docs/protocol.md) to the robot. This is
+the translation of rc11-sim-ctrl's ``rosplan_interface_behaviorengine``:
+a mapping from operator name to a skill string template, loaded from
 YAML; `ActionMapping.packaged` loads the one shipped for our domain
 (``action_mapping.yaml`` beside this module).
 
-Template syntax (seed §9.3). Text outside substitutions is copied as is. A
+Template syntax. Text outside substitutions is copied as is. A
 substitution ``?(varname)M`` is replaced by the value of the operator
 parameter ``varname`` (named without its ``?``) converted by the modifier M:
 
@@ -34,12 +34,12 @@ is literal. Two digits after ``$`` name group nn if the pattern has that many
 groups, else ``$n`` is group n followed by the second digit as a literal (the
 rule of ECMAScript engines; libstdc++ would always read two digits);
 ``$0``, ``$00`` and a group number beyond the pattern's groups stay literal
-text. As the seed
+text. As the rc11-sim-ctrl documentation
 says, a pattern or replacement may contain neither ``/`` nor ``|``, not even
 after a backslash. An empty pattern is rejected: it would match between
 every two characters.
 
-Values are used as given: ROSPlan passes them in lower case (seed §9.3), and
+Values are used as given: ROSPlan passes them in lower case, and
 this module does not change their case except through ``S`` and ``Y``. A
 literal ``?(`` cannot be written in a template.
 
@@ -68,20 +68,20 @@ PACKAGED_MAPPING = "action_mapping.yaml"
 """File name of the mapping for our domain, shipped in this package."""
 
 MODIFIERS = "sSyYif"
-"""The substitution modifiers of seed §9.3, in the order the seed lists them."""
+"""The substitution modifiers of ROSPlan's action mapping, in its documented order."""
 
-# Reading the seed's PDF. Its enter-field example is typeset as
+# Reading rc11-sim-ctrl's PDF. Its enter-field example is typeset as
 #     drive_into_field{team=? (team-color)S,
 #     wait=? (r||R-1/0.0/||R-2/3.0/||R-3/6.0/)f}
 # The space after "?" and the doubled pipe are typesetting artefacts: the
-# general form the seed gives is ?(var/pattern/replace/|...), which makes the
+# general form the rc11-sim-ctrl documentation gives is ?(var/pattern/replace/|...), which makes the
 # example ?(r/R-1/0.0/|/R-2/3.0/|/R-3/6.0/)f, and the original implementation
 # (Fawkes' ActionSkillMapping) writes ?(r|/R-1/0.0/|/R-2/3.0/|/R-3/6.0/)f,
 # where each step is "|/pattern/replace/" and "||" is how "|/" came out in
 # print. All three forms are accepted and mean the same: the first step may
 # open with "/" or "|/", later steps open with "|/", and "||" is read as "|/".
 # None of this is ambiguous because a pattern may not contain "|". Spaces or
-# tabs between "?" and "(" are skipped; "?" has no other use in the seed's
+# tabs between "?" and "(" are skipped; "?" has no other use in rc11-sim-ctrl's
 # skill strings.
 _STEP_OPENERS = ("|/", "||")
 _GAP = " \t"
@@ -89,7 +89,7 @@ _PARAMETER_NAME = re.compile(r"[A-Za-z0-9_-]+")
 _INTEGER = re.compile(r"[+-]?[0-9]+")
 _DIGITS = "0123456789"
 # ECMAScript regexes have no multi-line or verbose mode by default and read
-# \d, \w, \s and \b as ASCII classes; matching ignores case (seed §9.3).
+# \d, \w, \s and \b as ASCII classes; matching ignores case.
 _REGEX_FLAGS = re.IGNORECASE | re.ASCII
 # Replacement tokens other than literal text and group numbers (0 is $&).
 _BEFORE_MATCH = -1
@@ -472,7 +472,6 @@ class _SubstitutionParser:
             raise self._error(
                 f"the {what} starting at column {begin + 1} contains '|' at column "
                 f"{self.pos + 1}; a pattern or replacement may contain neither '/' nor '|' "
-                "(seed §9.3)"
             )
         text = self.template[begin : self.pos]
         self.pos += 1

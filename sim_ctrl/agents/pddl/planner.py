@@ -6,7 +6,7 @@ runs a greedy best-first search with the FF heuristic (pyperplan's fastest
 satisficing setup; plans need not be optimal, only quick: the game does not
 advance while the agent thinks in process, but tournaments run many games).
 Each step of the plan comes back with the domain's parameter names, ready for
-the action mapping (seed §9.3).
+the action mapping.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """PDDL problems for the `pddl` agent, generated from the world state.
 
-The agent's knowledge base, in the sense of seed §9.2: `World` (what the
+The agent's knowledge base, in the ROSPlan sense: `World` (what the
 referee says: machine states, orders, ring specs, robots) plus `Knowledge`
 (what the agent counts itself because the team channel does not publish it:
 buffered caps, slide bases, emptied shelf spots, which workpiece a robot or a
@@ -27,11 +27,11 @@ RING_NUMS = ("zero", "one", "two", "three")
 """The domain's ring-num constants by value: slide counters and ring positions."""
 
 SHELF_SPOTS = ("LEFT", "MIDDLE", "RIGHT")
-"""Shelf spots in the order the agent empties them (seed §8 get_product_from)."""
+"""Shelf spots in the order the agent empties them (get_product_from)."""
 
 MAX_FRESH_BASES = 4
 """Most unused bases one problem offers: one for the product, three for slides
-(an RS takes at most three, seed §2.2); more only slow the grounding down."""
+(an RS takes at most three, docs/rules.md); more only slow the grounding down."""
 
 CARRIER_BASE = "BASE_CLEAR"
 """Base colour of the cap carriers on the shelves (docs/simulator.md)."""
@@ -97,7 +97,7 @@ class Knowledge:
     pieces: dict[str, Piece] = field(default_factory=dict)
 
     def next_shelf_spot(self, cs: str) -> str:
-        """The first spot not emptied yet; all emptied means refilled (seed §2.2)."""
+        """The first spot not emptied yet; all emptied means refilled (docs/rules.md)."""
         taken = self.shelf_taken.get(cs, set())
         return next((spot for spot in SHELF_SPOTS if spot not in taken), SHELF_SPOTS[0])
 
@@ -105,7 +105,7 @@ class Knowledge:
         taken = self.shelf_taken.setdefault(cs, set())
         taken.add(spot)
         if len(taken) >= len(SHELF_SPOTS):
-            taken.clear()  # the simulator refills an empty shelf (seed §2.2)
+            taken.clear()  # the simulator refills an empty shelf (docs/rules.md)
 
 
 @dataclass(frozen=True)

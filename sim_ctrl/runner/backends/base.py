@@ -2,8 +2,8 @@
 
 A backend gets the rendered Kubernetes objects of one game (Pods, Services,
 ConfigMaps as plain dicts) and runs them: `launch` starts everything and
-returns a handle, `wait` blocks until the `sufficient_containers` (seed
-§13: the game is over when those have terminated) have ended or a timeout
+returns a handle, `wait` blocks until the `sufficient_containers`
+(templates/README.md: the game is over when those have terminated) have ended or a timeout
 passes, `logs` returns a container's output, `teardown` stops and removes
 whatever is left and always runs. Backends raise `PermanentError` (retrying
 cannot help: an image with no local command) or `TemporaryError` (the next
