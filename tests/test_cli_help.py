@@ -41,7 +41,10 @@ def script_app(name: str, target: str) -> typer.Typer:
         for value in vars(module).values()
         if isinstance(value, typer.Typer) and value.info.name == name
     ]
-    assert len(apps) == 1, f"{target}: one typer app named {name!r} (sim_ctrl.cli.app.command_app)"
+    assert len(apps) == 1, (
+        f"{target}: the console script {name!r} needs one module-level app made with "
+        f"sim_ctrl.cli.app.command_app(function, {name!r}), run by sim_ctrl.cli.app.run"
+    )
     return apps[0]
 
 
@@ -72,7 +75,10 @@ def test_help_has_exit_codes_examples_and_the_shared_options(
     result = runner.invoke(app, [*args, "--help"], prog_name=label.split()[0])
     assert result.exit_code == 0, result.output
     text = result.output
-    assert "Exit codes:" in text, label
+    assert "Exit codes:" in text, (
+        f"{label}: decorate the command function with sim_ctrl.cli.app.documented(exit_codes=..., "
+        "examples=...)"
+    )
     assert re.search(r"^\s+0\s+\S", text, re.M), f"{label}: exit code 0 explained"
     examples = text.split("Examples:", 1)[1] if "Examples:" in text else ""
     command_word = label.split()[-1]
