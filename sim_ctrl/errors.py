@@ -38,5 +38,10 @@ class StoreError(TemporaryError):
     """The job store could not be reached or did not answer."""
 
 
+class StoreGoneError(StoreError):
+    """The store a runner opened is no longer there (its SQLite file was deleted
+    or replaced): whatever it writes goes nowhere, so the runner must stop."""
+
+
 class BadStoreUrlError(PermanentError):
     pass

@@ -1,12 +1,14 @@
 """run-sim-jobs end to end on the local backend: a whole tournament, a runner
-killed with SIGKILL mid-game, a refbox that crashes, stopping with SIGINT.
+killed with SIGKILL mid-game, a refbox that crashes, a store deleted mid-game,
+stopping with SIGINT.
 
 The command runs in process through typer's CliRunner, or as the console
 script in a subprocess where a signal must hit it. Games are shortened in a
 copy of the shipped templates (the refbox gets a `--rule`); a crashing
 refbox is the same copy with a setting the refbox refuses. Processes a
-killed runner leaves behind (they carry SIM_CTRL_NAMESPACE) are killed at
-the end of the test.
+test's runner leaves behind (found by SIM_CTRL_NAMESPACE and SIM_CTRL_RUNNER,
+so that other test runs on the machine are left alone) are killed at the
+end of the test.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from sim_ctrl.config import default_templates_dir
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
+from sim_ctrl.lifeline import RUNNER_ENV
 from sim_ctrl.results.standings import standings
 from sim_ctrl.runner.backends.local import WORKDIR_PREFIX
 from sim_ctrl.runner.controller import JobOutcome, ProgressUpdate, Result, Shutdown
@@ -77,29 +80,34 @@ def store(db: str) -> Iterator[JobStore]:
     opened.close()
 
 
-def leftovers(namespace_prefix: str) -> list[int]:
-    """Pids of processes started for games whose namespace starts with the prefix."""
+def leftovers(namespace_prefix: str, *runners: subprocess.Popen[str]) -> list[int]:
+    """Pids of processes that `runners` started for games whose namespace starts with
+    the prefix (by their SIM_CTRL_NAMESPACE and SIM_CTRL_RUNNER: other test runs on
+    the machine play games of the same names)."""
     pids = []
     marker = b"SIM_CTRL_NAMESPACE=" + namespace_prefix.encode()
+    owners = tuple(f"{RUNNER_ENV}={runner.pid}:".encode() for runner in runners)
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
         try:
-            environ = (entry / "environ").read_bytes()
+            environ = (entry / "environ").read_bytes().split(b"\0")
         except OSError:
             continue
-        if any(var.startswith(marker) for var in environ.split(b"\0")):
+        if any(var.startswith(marker) for var in environ) and any(
+            var.startswith(owners) for var in environ
+        ):
             pids.append(int(entry.name))
     return pids
 
 
-def kill_leftovers(namespace_prefix: str) -> None:
+def kill_leftovers(namespace_prefix: str, *runners: subprocess.Popen[str]) -> None:
     """Kill them and wait until they are gone, so the next test starts clean."""
-    for pid in leftovers(namespace_prefix):
+    for pid in leftovers(namespace_prefix, *runners):
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.kill(pid, signal.SIGKILL)
     deadline = time.monotonic() + WAIT
-    while leftovers(namespace_prefix) and time.monotonic() < deadline:
+    while leftovers(namespace_prefix, *runners) and time.monotonic() < deadline:
         time.sleep(0.05)
 
 
@@ -111,6 +119,11 @@ def wait_for(predicate, what: str):  # type: ignore[no-untyped-def]
             return value
         time.sleep(0.05)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+def remove_sqlite(path: Path) -> None:
+    for suffix in ("", "-wal", "-shm"):
+        Path(f"{path}{suffix}").unlink(missing_ok=True)
 
 
 def work_folders(tmp_path: Path) -> list[Path]:
@@ -153,7 +166,9 @@ def test_a_tournament_of_three_teams_runs_to_completion_with_one_report_per_game
 
     assert result.exit_code == 0, result.output
     assert "6 done, 0 failed, 0 remaining" in result.output
-    assert "6 completed, 0 requeued, 0 failed, 0 lost" in result.output
+    assert "6 completed, 0 requeued, 0 failed, 0 lost in the store (6 jobs, 6 tries)" in (
+        result.output
+    )
     stored = store.list_jobs("E2E")
     assert [job.status for job in stored] == [JobState.COMPLETED] * 6
     assert all(job.tries == 1 and not job.failures for job in stored)
@@ -201,7 +216,10 @@ def test_a_crashing_refbox_is_retried_and_failed_after_three_tries_with_the_reas
     )
 
     assert result.exit_code == 1, result.output
-    assert "0 completed, 2 requeued, 1 failed" in result.output
+    # The summary is the store's: one job, failed, after three tries.
+    assert "0 completed, 0 requeued, 1 failed, 0 lost in the store (1 jobs, 3 tries)" in (
+        result.output
+    )
     failed = store.get(job.name)
     assert failed is not None and failed.status is JobState.FAILED and failed.tries == 3
     assert [f.attempt for f in failed.failures] == [1, 2, 3]
@@ -221,21 +239,24 @@ def test_a_runner_killed_mid_game_leaves_nothing_and_is_taken_over_after_the_lea
     lease = ["--lease-seconds", "2", "--heartbeat-seconds", "0.3", "--include-recently-failed"]
     first_try = "sim-t-000001-greedy-vs-greedy-1"
     first = runner_process(db, endless, tmp_path, *lease, "--worker", "first")
+    second: subprocess.Popen[str] | None = None
     try:
-        wait_for(lambda: len(leftovers(first_try)) >= 4, "the first try's game")
+        wait_for(lambda: len(leftovers(first_try, first)) >= 4, "the first try's game")
         assert work_folders(tmp_path), "the game's work folder"
         running = store.get(job.name)
         assert running is not None and running.status is JobState.RUNNING
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=WAIT)
         # The game's processes (refbox, run-game, the agents) end with their runner.
-        wait_for(lambda: not leftovers(first_try), "the killed runner's game to end")
+        wait_for(lambda: not leftovers(first_try, first), "the killed runner's game to end")
 
         second = runner_process(db, templates, tmp_path, *lease, "--worker", "second")
         output, _ = second.communicate(timeout=WAIT)
     finally:
         stop(first)
-        kill_leftovers("sim-t-000001-greedy-vs-greedy-")
+        if second is not None:
+            stop(second)
+        kill_leftovers("sim-t-000001-greedy-vs-greedy-", first, *([second] if second else []))
 
     assert second.returncode == 0, output
     assert not work_folders(tmp_path), "the next runner removes the dead runner's work folder"
@@ -247,6 +268,54 @@ def test_a_runner_killed_mid_game_leaves_nothing_and_is_taken_over_after_the_lea
     report = store.report(job.name)
     assert report is not None
     validate_report(report)
+
+
+@pytest.mark.parametrize("replaced", [False, True])
+def test_run_sim_jobs_stops_with_an_error_when_its_store_is_deleted_mid_game(
+    tmp_path: Path, replaced: bool
+) -> None:
+    path = tmp_path / "jobs.sqlite"
+    db = f"sqlite:///{path}"
+    templates = templates_copy(tmp_path, ["--time-mode", "realtime"])  # 15 minutes: long enough
+    store = open_store(db)
+    job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=3)
+    store.close()
+    prefix = "sim-t-000001-greedy-vs-idle-"
+    lease = ["--lease-seconds", "5", "--heartbeat-seconds", "0.3", "--no-progress"]
+    runner = runner_process(db, templates, tmp_path, *lease)
+    try:
+
+        def claimed() -> bool:
+            with_store = open_store(db, create=False)
+            try:
+                got = with_store.get(job.name)
+            finally:
+                with_store.close()
+            return got is not None and got.status is JobState.RUNNING
+
+        wait_for(lambda: claimed() and leftovers(prefix, runner), "the game to run")
+        remove_sqlite(path)
+        if replaced:  # e.g. a new create-tournament at the same path
+            new = open_store(db)
+            create_sim_job(new, TemplateRenderer(templates), "T", "greedy", "idle", seed=3)
+            new.close()
+        output, _ = runner.communicate(timeout=WAIT)
+    finally:
+        runner.kill()
+        runner.communicate(timeout=WAIT)
+        kill_leftovers(prefix, runner)
+
+    assert runner.returncode == 1, output
+    what = "replaced by another file" if replaced else "deleted"
+    assert f"jobs.sqlite was {what} while this process used it" in output, output
+    assert "run-sim-jobs: error:" in output, output
+    assert "Traceback" not in output, output
+    assert not leftovers(prefix, runner)  # the game was torn down
+    if replaced:
+        new = open_store(db)
+        again = new.get(job.name)
+        new.close()
+        assert again is not None and again.status is JobState.PENDING and again.tries == 0
 
 
 @pytest.mark.parametrize("signals", [1, 2])
@@ -265,7 +334,7 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
             lambda: (
                 (job := store.get(first.name)) is not None
                 and job.status is JobState.RUNNING
-                and leftovers("sim-t-000001-")
+                and leftovers("sim-t-000001-", runner)
             ),
             "the first game",
         )
@@ -275,7 +344,7 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
         output, _ = runner.communicate(timeout=WAIT)
     finally:
         stop(runner)
-        kill_leftovers("sim-t-00000")
+        kill_leftovers("sim-t-00000", runner)
 
     assert runner.returncode == 130, output
     assert "claiming no more jobs" in output
@@ -289,7 +358,7 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
         assert "aborting the running games" in output
         assert played.status is JobState.PENDING
         assert played.failures[0].reason.startswith("interrupted")
-    assert not leftovers("sim-t-00000")
+    assert not leftovers("sim-t-00000", runner)
 
 
 def test_backends_that_do_not_exist_yet_are_a_clear_error(tmp_path: Path, db: str) -> None:

@@ -2,13 +2,15 @@
 
 Parses the options, builds the renderer and the backend, calls
 `sim_ctrl.runner.controller.run_sim_jobs`, shows a progress line on stderr
-and exits with its code: 0 every claimed job completed, 1 some try failed
-(the jobs are requeued or failed; `print-job-info` says why) or the store
-failed, 2 bad input (a --db with no store there, an unknown --tournament,
-a bad option), 130 interrupted. SIGINT/SIGTERM once: no more claims, the
-running games finish; twice: the running games are aborted, and each
-aborted try counts as failed (the job is requeued while it has tries left,
-else failed; `requeue-jobs` sends failed jobs back). Teardown always runs.
+and exits with its code: 0 every claimed job is completed, 1 some job is
+not (requeued, failed or lost; `print-job-info` says why), the store failed,
+or it was deleted or replaced while the run used it, 2 bad input (a --db
+with no store there, an unknown --tournament, a bad option), 130
+interrupted. The closing summary is read from the store: the state of each
+job this run claimed. SIGINT/SIGTERM once: no more claims, the running
+games finish; twice: the running games are aborted, and each aborted try
+counts as failed (the job is requeued while it has tries left, else failed;
+`requeue-jobs` sends failed jobs back). Teardown always runs.
 """
 
 from __future__ import annotations
@@ -242,16 +244,25 @@ def run_sim_jobs(
 
 
 def summary_text(summary: RunSummary) -> str:
-    """The closing line: what this run did."""
-    text = (
-        f"run-sim-jobs: {summary.completed} completed, {summary.requeued} requeued, "
-        f"{summary.failed} failed, {summary.lost} lost in {summary.wall_seconds:.1f} s"
-    )
+    """The closing line: the store's view of the jobs this run claimed."""
+    timing = f"in {summary.wall_seconds:.1f} s"
     if summary.completed and summary.wall_seconds:  # no rate of nothing (an abort, no jobs)
-        text += f" ({summary.completed / summary.wall_seconds * 3600:.0f} games/h)"
+        timing += f" ({summary.completed / summary.wall_seconds * 3600:.0f} games/h)"
+    if summary.store_error:
+        text = (
+            f"run-sim-jobs: {summary.claimed} tries {timing}; the store could not be read "
+            f"for the summary: {summary.store_error}"
+        )
+    else:
+        cancelled = f", {summary.cancelled} cancelled" if summary.cancelled else ""
+        text = (
+            f"run-sim-jobs: {summary.completed} completed, {summary.requeued} requeued, "
+            f"{summary.failed} failed, {summary.lost} lost{cancelled} in the store "
+            f"({len(summary.jobs)} jobs, {summary.claimed} tries) {timing}"
+        )
     if summary.interrupted:
         text += "; interrupted"
-    for error in summary.errors:
+    for error in dict.fromkeys(summary.errors):
         text += f"\nrun-sim-jobs: error: {error}"
     return text
 

@@ -3,7 +3,10 @@
 Written once for every backend (STYLE rule 3). `run_sim_jobs` runs
 `parallel` worker threads, each with its own store connection and backend,
 claiming until no job is left (or `run_at_most` games were claimed), and
-sums up. Each claimed job is played by `runner.job.run_job`, which renders
+sums up: the summary is what the store says of the jobs this run claimed,
+read after the last game with the connection opened first (so a store
+deleted or replaced meanwhile is an error, not a view of another file).
+Each claimed job is played by `runner.job.run_job`, which renders
 the job's objects, launches them, waits for the game, validates and stores
 its report, and records every failure of a try with `JobStore.fail` (the
 failure semantics are documented there). The options and results are the
@@ -15,9 +18,10 @@ reason of the try, and tears them down. An aborted try counts as failed
 like any other: the job is requeued while it has tries left, else failed
 (`requeue-jobs` sends failed jobs back).
 
-Exit codes of `RunSummary.exit_code`: 0 every claimed job completed (or
-nothing to do), 1 some try failed, was lost or the store failed, 130 the
-run was interrupted (SIGINT or SIGTERM).
+Exit codes of `RunSummary.exit_code`: 0 every claimed job is completed in
+the store (or nothing to do), 1 some job is not (requeued, failed, lost),
+the store failed or is gone (`StoreGoneError`: every worker stops at its
+next claim or heartbeat), 130 the run was interrupted (SIGINT or SIGTERM).
 
 Called by `sim_ctrl.cli.run` (run-sim-jobs) and the benchmark. The names of
 `runner.job` and `runner.model` are re-exported here, so callers and tests
@@ -31,7 +35,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from sim_ctrl.errors import PermanentError, StoreError
+from sim_ctrl.errors import PermanentError, SimCtrlError, StoreError, StoreGoneError
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.runner.backends.base import Backend
 from sim_ctrl.runner.job import (
@@ -123,6 +127,11 @@ class _Run:
         self.lock = threading.Lock()
         self.claims_left = options.run_at_most
         self.running = 0
+        self.done = 0
+        """Tries that completed, as the runner saw them (for the progress line)."""
+        self.failed_tries = 0
+        self.store_gone = threading.Event()
+        """A worker found the store gone: the others claim nothing more either."""
         self.started = time.monotonic()
 
     def take_budget(self) -> bool:
@@ -148,14 +157,16 @@ class _Run:
             self.running -= 1
             self.summary.outcomes.append(outcome)
             if outcome.result is Result.COMPLETED:
-                self.summary.completed += 1
-            elif outcome.result is Result.REQUEUED:
-                self.summary.requeued += 1
-            elif outcome.result is Result.FAILED:
-                self.summary.failed += 1
+                self.done += 1
             else:
-                self.summary.lost += 1
+                self.failed_tries += 1
         self.report_progress(store, outcome)
+
+    def error(self, worker: str, error: Exception) -> None:
+        if isinstance(error, StoreGoneError):
+            self.store_gone.set()
+        with self.lock:
+            self.summary.errors.append(f"{worker}: {error}")
 
     def report_progress(self, store: JobStore, last: JobOutcome | None = None) -> None:
         if self.on_progress is None:
@@ -166,16 +177,15 @@ class _Run:
             log.debug("no progress counts: %s", error)
             return
         with self.lock:
-            summary = self.summary
             remaining = counts[JobState.PENDING] + counts[JobState.RUNNING]
             if self.claims_left is not None:
                 remaining = min(remaining, self.claims_left + self.running)
             elapsed = time.monotonic() - self.started
-            finished = summary.claimed
+            finished = self.summary.claimed
             eta = remaining * elapsed / finished if finished else None
             update = ProgressUpdate(
-                done=summary.completed,
-                failed=summary.requeued + summary.failed + summary.lost,
+                done=self.done,
+                failed=self.failed_tries,
                 remaining=remaining,
                 running=self.running,
                 elapsed=elapsed,
@@ -183,6 +193,17 @@ class _Run:
                 last=last,
             )
             self.on_progress(update)
+
+    def read_summary(self, store: JobStore) -> None:
+        """Fill `summary.jobs` from the store: the state of every job this run claimed."""
+        names = list(dict.fromkeys(outcome.job_name for outcome in self.summary.outcomes))
+        try:
+            jobs = {name: store.get(name) for name in names}
+        except SimCtrlError as error:
+            log.error("cannot read the summary from the store: %s", error)
+            self.summary.store_error = str(error)
+            return
+        self.summary.jobs = {name: job.status if job else None for name, job in jobs.items()}
 
 
 def run_sim_jobs(
@@ -214,36 +235,38 @@ def run_sim_jobs(
     """
     shutdown = shutdown or Shutdown()
     run = _Run(options, on_progress)
-    # Fail here, in the caller's thread, if the store is unusable or the tournament unknown.
+    # Fail here, in the caller's thread, if the store is unusable or the tournament
+    # unknown. This connection stays open to read the summary at the end.
     first = open_store(store_url, create=False)
     try:
         if options.tournament is not None and not first.tournament_exists(options.tournament):
             raise UnknownTournamentError(options.tournament, first.tournaments())
         run.report_progress(first)
+        workers = [
+            threading.Thread(
+                target=_worker,
+                name=f"run-sim-jobs worker {index}",
+                args=(
+                    store_url,
+                    renderer,
+                    backend_factory,
+                    options,
+                    _worker_name(options, index),
+                    run,
+                    shutdown,
+                ),
+                daemon=True,
+            )
+            for index in range(1, options.parallel + 1)
+        ]
+        for worker in workers:
+            worker.start()
+        for worker in workers:
+            while worker.is_alive():  # a timeout keeps the main thread responsive to signals
+                worker.join(timeout=0.2)
+        run.read_summary(first)
     finally:
         first.close()
-    workers = [
-        threading.Thread(
-            target=_worker,
-            name=f"run-sim-jobs worker {index}",
-            args=(
-                store_url,
-                renderer,
-                backend_factory,
-                options,
-                _worker_name(options, index),
-                run,
-                shutdown,
-            ),
-            daemon=True,
-        )
-        for index in range(1, options.parallel + 1)
-    ]
-    for worker in workers:
-        worker.start()
-    for worker in workers:
-        while worker.is_alive():  # a timeout keeps the main thread responsive to signals
-            worker.join(timeout=0.2)
     run.summary.wall_seconds = time.monotonic() - run.started
     run.summary.interrupted = shutdown.stop_claiming.is_set()
     return run.summary
@@ -263,15 +286,18 @@ def _worker(
     shutdown: Shutdown,
 ) -> None:
     try:
-        store = open_store(store_url)
+        store = open_store(store_url, create=False)  # never a new file where one vanished
     except Exception as error:
         log.error("%s: cannot open the store: %s", name, error)
-        with run.lock:
-            run.summary.errors.append(f"{name}: {error}")
+        run.error(name, error)
         return
     try:
         backend = backend_factory()
-        while not shutdown.stop_claiming.is_set() and run.take_budget():
+        while (
+            not shutdown.stop_claiming.is_set()
+            and not run.store_gone.is_set()
+            and run.take_budget()
+        ):
             started = time.perf_counter()
             claim = store.claim(
                 name,
@@ -298,10 +324,12 @@ def _worker(
                 claim_seconds=claim_seconds,
             )
             run.record(outcome, store)
+    except StoreGoneError as error:
+        log.error("%s stopped: %s", name, error)
+        run.error(name, error)
     except Exception as error:
         log.exception("%s stopped", name)
-        with run.lock:
-            run.summary.errors.append(f"{name}: {error}")
+        run.error(name, error)
     finally:
         store.close()
 

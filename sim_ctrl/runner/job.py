@@ -28,7 +28,11 @@ one fixed, may still play the job. A team agent that crashes is not a
 failure here: the game goes on and the report says so. If the claim is no
 longer ours (lease expired and another runner took the job), the game is
 dropped without touching the job. An abort (`Shutdown`, second request)
-records "interrupted" as the reason of the try.
+records "interrupted" as the reason of the try. If the store itself is gone
+(`StoreGoneError`: its SQLite file was deleted or replaced), noticed by the
+heartbeat or when the report is stored, the game is abandoned at once and
+the outcome is lost: nothing can be recorded, and the worker stops at its
+next claim.
 
 Called by the worker threads of `runner.controller.run_sim_jobs` and by
 tests; `runner.controller` re-exports the public names.
@@ -48,6 +52,7 @@ from typing import Any, Protocol
 from sim_ctrl.errors import (
     PermanentError,
     StoreError,
+    StoreGoneError,
     TemplateError,
     TemporaryError,
     UnknownTeamError,
@@ -233,6 +238,9 @@ def run_job(
     except _LeaseLost:
         outcome.reason = "the lease was lost (another runner may have taken the job)"
         log.warning("%s: %s; game abandoned", job.name, outcome.reason)
+    except StoreGoneError as error:
+        outcome.reason = str(error)
+        log.error("%s: game abandoned: %s", job.name, error)
     except _Interrupted as stop:
         outcome.interrupted = True
         _record_failure(store, claim, outcome, f"interrupted: the runner was stopped ({stop})")
@@ -278,7 +286,7 @@ def _record_failure(
     started = time.perf_counter()
     try:
         state = store.fail(claim.job.name, claim.token, reason, permanent=permanent)
-    except StoreError as error:
+    except StoreError as error:  # also StoreGoneError: nothing can be recorded
         log.error("%s: cannot record the failure (%s): %s", claim.job.name, reason, error)
         outcome.result = Result.LOST
         return
@@ -304,6 +312,7 @@ def _wait_for_game(
 
     Raises:
         TemporaryError: a container of the sim pod crashed, or the game timed out.
+        StoreGoneError: the heartbeat found the store gone.
         _Interrupted, _LeaseLost.
     """
     deadline = time.monotonic() + options.game_timeout
@@ -328,6 +337,8 @@ def _wait_for_game(
         if shutdown is not None and shutdown.abort_games.is_set():
             raise _Interrupted(shutdown.reason)
         if heartbeat.lost.is_set():
+            if heartbeat.gone is not None:
+                raise heartbeat.gone
             raise _LeaseLost
         if remaining <= WAIT_SLICE_SECONDS:
             running = ", ".join(c.key for c in waited.containers if c.state == "running")
@@ -475,7 +486,8 @@ class _Heartbeat(threading.Thread):
 
     A store error is logged and retried at the next beat (the lease is long
     enough for a few misses); a refused heartbeat means the claim is gone:
-    `lost` is set and the game is abandoned.
+    `lost` is set and the game is abandoned. So it is when the store itself
+    is gone (`StoreGoneError`, kept in `gone`).
     """
 
     def __init__(self, store: JobStore, claim: Claim, lease: float, interval: float):
@@ -485,12 +497,18 @@ class _Heartbeat(threading.Thread):
         self.lease = lease
         self.interval = interval
         self.lost = threading.Event()
+        self.gone: StoreGoneError | None = None
         self._stopped = threading.Event()
 
     def run(self) -> None:
         while not self._stopped.wait(self.interval):
             try:
                 alive = self.store.heartbeat(self.claim.job.name, self.claim.token, self.lease)
+            except StoreGoneError as error:
+                log.error("%s: %s", self.claim.job.name, error)
+                self.gone = error
+                self.lost.set()
+                return
             except StoreError as error:
                 log.warning("%s: heartbeat failed: %s", self.claim.job.name, error)
                 continue

@@ -26,6 +26,7 @@ from sim_ctrl.config import (
     LEASE_SECONDS,
     RETRY_BACKOFF_SECONDS,
 )
+from sim_ctrl.jobs.model import JobState
 
 __all__ = [
     "EXIT_FAILURES",
@@ -152,25 +153,60 @@ ProgressCallback = Callable[[ProgressUpdate], None]
 
 @dataclass
 class RunSummary:
-    completed: int = 0
-    requeued: int = 0
-    failed: int = 0
-    lost: int = 0
+    """What a run did, as the store sees it at the end.
+
+    `jobs` holds the state in the store of every job this run claimed, read
+    after the last game (not counted along the way: a write that failed, or
+    seemed to fail but landed, would make such counts lie). `outcomes` are
+    this run's tries, as the runner saw them.
+    """
+
+    jobs: dict[str, JobState | None] = field(default_factory=dict)
+    """Job name -> its state in the store at the end (None: not in the store)."""
+    store_error: str = ""
+    """Why the store could not be read at the end (then `jobs` is empty)."""
     interrupted: bool = False
     errors: list[str] = field(default_factory=list)
-    """Worker errors that ended a worker (the store could not be reached)."""
+    """Worker errors that ended a worker (the store could not be reached, or was gone)."""
     outcomes: list[JobOutcome] = field(default_factory=list)
     wall_seconds: float = 0.0
 
+    def _count(self, *states: JobState | None) -> int:
+        return sum(1 for state in self.jobs.values() if state in states)
+
+    @property
+    def completed(self) -> int:
+        return self._count(JobState.COMPLETED)
+
+    @property
+    def requeued(self) -> int:
+        """Pending again: a try failed and tries are left."""
+        return self._count(JobState.PENDING)
+
+    @property
+    def failed(self) -> int:
+        return self._count(JobState.FAILED)
+
+    @property
+    def lost(self) -> int:
+        """Still running (a claim whose outcome was not recorded: its lease decides)
+        or no longer in the store."""
+        return self._count(JobState.RUNNING, None)
+
+    @property
+    def cancelled(self) -> int:
+        return self._count(JobState.CANCELLED)
+
     @property
     def claimed(self) -> int:
+        """Tries this run played."""
         return len(self.outcomes)
 
     @property
     def exit_code(self) -> int:
         if self.interrupted:
             return EXIT_INTERRUPTED
-        if self.requeued or self.failed or self.lost or self.errors:
+        if self.errors or self.store_error or self.completed != len(self.jobs):
             return EXIT_FAILURES
         return EXIT_OK
 

@@ -14,7 +14,11 @@ game report per completed job, tagged with the claim token that completed it;
 `counters` holds the last job number reserved per tournament.
 
 The file must be on a local disk: WAL needs memory shared between the
-processes, which network filesystems do not give. One connection per store
+processes, which network filesystems do not give. A store remembers the
+identity of the file it opened (device and inode) and checks it before and
+after every transaction: if the file was deleted or replaced (say, by
+`rm` and a new `create-tournament`), writes would go to the unlinked file
+and be lost, so every call raises `StoreGoneError` instead. One connection per store
 object, shared by threads behind a lock. sqlite3
 errors become `StoreError` (temporary) naming the file and what to check.
 """
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sqlite3
 import threading
 import time
@@ -33,7 +38,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sim_ctrl.errors import BadStoreUrlError, StoreError
+from sim_ctrl.errors import BadStoreUrlError, StoreError, StoreGoneError
 from sim_ctrl.store.base import DuplicateJobError, JobStore
 from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState, read_report
 
@@ -139,6 +144,8 @@ class SqliteJobStore(JobStore):
         self.path: Path = Path(path) if self._memory else Path(path).expanduser()
         self._lock = threading.RLock()
         self._conn = self._open()
+        self._stat_path = os.path.abspath(self.path)  # as opened, even if the cwd changes
+        self._identity = None if self._memory else self._file_identity()
 
     @classmethod
     def from_url(cls, url: str) -> SqliteJobStore:
@@ -158,6 +165,33 @@ class SqliteJobStore(JobStore):
     # ---- connection and transactions ----------------------------------------
     def _error(self, what: str, error: sqlite3.Error) -> StoreError:
         return StoreError(f"cannot {what} SQLite store {self.path}: {error} — {_hint(error)}")
+
+    def _file_identity(self) -> tuple[int, int] | None:
+        """(st_dev, st_ino) of the file at `path` now; None when nothing is there."""
+        try:
+            info = os.stat(self._stat_path)
+        except FileNotFoundError:
+            return None
+        except OSError as error:
+            raise StoreError(
+                f"cannot check SQLite store {self.path}: {error.strerror or error} — "
+                "is its folder readable?"
+            ) from error
+        return (info.st_dev, info.st_ino)
+
+    def _check_file(self) -> None:
+        """Raise `StoreGoneError` if `path` is no longer the file this store opened."""
+        if self._identity is None:
+            return
+        now = self._file_identity()
+        if now == self._identity:
+            return
+        what = "deleted" if now is None else "replaced by another file"
+        raise StoreGoneError(
+            f"SQLite store {self.path} was {what} while this process used it: what it "
+            "writes now is lost. Stop every runner, put the store back (or recreate the "
+            "tournament) and run again"
+        )
 
     def _open(self) -> sqlite3.Connection:
         if not self._memory:
@@ -206,6 +240,7 @@ class SqliteJobStore(JobStore):
     def _write(self, what: str) -> Iterator[sqlite3.Connection]:
         """One `BEGIN IMMEDIATE` … `COMMIT` transaction; rolled back on any error."""
         with self._lock:
+            self._check_file()
             conn = self._conn
             try:
                 conn.execute("BEGIN IMMEDIATE")
@@ -213,6 +248,7 @@ class SqliteJobStore(JobStore):
                 raise self._error(what, error) from error
             try:
                 yield conn
+                self._check_file()  # deleted while we waited for the lock: do not commit
                 conn.execute("COMMIT")
             except BaseException as error:
                 if conn.in_transaction:
@@ -227,6 +263,7 @@ class SqliteJobStore(JobStore):
     @contextmanager
     def _read(self, what: str) -> Iterator[sqlite3.Connection]:
         with self._lock:
+            self._check_file()
             try:
                 yield self._conn
             except sqlite3.Error as error:
