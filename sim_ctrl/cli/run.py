@@ -268,13 +268,17 @@ def summary_text(summary: RunSummary) -> str:
 
 
 def summary_doc(summary: RunSummary, logs_dir: Path | None) -> dict[str, Any]:
-    """What `--format json` prints on stdout: the closing summary and every job's outcome."""
+    """What `--format json` prints on stdout: the closing summary (the store's view of the
+    jobs this run claimed, `states`) and every try's outcome as the runner saw it."""
     hours = summary.wall_seconds / 3600
     return {
         "completed": summary.completed,
         "requeued": summary.requeued,
         "failed": summary.failed,
         "lost": summary.lost,
+        "cancelled": summary.cancelled,
+        "states": {name: str(state) if state else None for name, state in summary.jobs.items()},
+        "store_error": summary.store_error or None,
         "interrupted": summary.interrupted,
         "wall_seconds": round(summary.wall_seconds, 3),
         "games_per_hour": round(summary.completed / hours) if summary.completed and hours else None,

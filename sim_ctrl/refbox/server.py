@@ -520,9 +520,7 @@ class RefboxServer:
                     len(pending),
                     self.evicted_connections,
                 )
-            oldest.send(
-                msg.error(None, msg.RATE_LIMITED, "too many connections waiting for hello")
-            )
+            oldest.send(msg.error(None, msg.RATE_LIMITED, "too many connections waiting for hello"))
             oldest.abort()
             excess -= 1
         if excess > 0:
