@@ -637,3 +637,132 @@ def test_a_permanent_failure_fails_the_job_at_once(store: JobStore) -> None:
     assert job is not None and job.status is JobState.FAILED and job.tries == 1
     assert [f.reason for f in job.failures] == ["no such image"]
     assert store.claim("w", lease_seconds=60, retry_backoff_seconds=0, now=200.0) is None
+
+
+# ---- report summaries ------------------------------------------------------------------
+DELIVERED = "Delivered item for order 1"
+CAP = "Mounted cap for order 1"
+
+
+def small_report(seed: int = 7, cyan: int = 40) -> dict[str, Any]:
+    """A report with the fields a summary reads (not a whole game report)."""
+    return {
+        "seed": seed,
+        "teams": ["A", "B"],
+        "total-points": [cyan, 5],
+        "game-points": [cyan, 5],
+        "winner": "CYAN",
+        "overtime": False,
+        "game-time-end": 900.0,
+        "agents": {"CYAN": {"agent": "greedy", "status": "OK", "calls": 3}},
+        "points": [
+            {"game-time": 12.5, "team": "CYAN", "points": cyan, "reason": DELIVERED},
+            {"game-time": 30.0, "team": "MAGENTA", "points": 5, "reason": CAP},
+        ],
+        "orders": [
+            {"id": 1, "complexity": "C0", "quantity-requested": 1, "delivery-period": [0, 900]}
+        ],
+        "deliveries": [
+            {"game-time": 12.5, "team": "CYAN", "order": 1, "outcome": "in-window", "points": 20}
+        ],
+        "events": [{"t": 0.0, "type": "game_state"}] * 50,
+    }
+
+
+def test_complete_stores_a_summary_of_the_report(store: JobStore) -> None:
+    from sim_ctrl.store.summary import summarize
+
+    store.add_jobs([make_job("a"), make_job("b"), make_job("u", "U")])
+    got = claim(store, T0)
+    assert got is not None
+    report = small_report()
+    assert store.complete("a", got.token, report, now=T0 + 9)
+    summary = store.summaries("T")["a"]
+    assert summary == summarize(report)
+    assert "events" not in summary
+    for key in ("seed", "teams", "total-points", "game-points", "winner", "overtime"):
+        assert summary[key] == report[key]
+    assert summary["agents"] == {"CYAN": {"agent": "greedy", "status": "OK"}}
+    assert summary["points"] == [[12.5, 0, 40, "Delivered item"], [30.0, 1, 5, "Mounted cap"]]
+    assert summary["deliveries"] == [
+        {
+            "t": 12.5,
+            "team": "CYAN",
+            "order": 1,
+            "complexity": "C0",
+            "outcome": "in-window",
+            "points": 20,
+            "window": [0.0, 900.0],
+        }
+    ]
+    assert set(store.summaries("T")) == {"a"}  # pending jobs have none
+    assert store.summaries("U") == {}
+
+
+def test_a_requeued_job_loses_its_summary_and_gets_a_new_one(store: JobStore) -> None:
+    store.add_jobs([make_job("a")])
+    got = claim(store, T0)
+    assert got is not None
+    store.complete("a", got.token, small_report(cyan=40), now=T0 + 1)
+    assert store.requeue("a", "bad", now=T0 + 2)
+    assert store.summaries("T") == {}
+    again = claim(store, T0 + 3)
+    assert again is not None
+    store.complete("a", again.token, small_report(cyan=70), now=T0 + 4)
+    assert store.summaries("T")["a"]["total-points"] == [70, 5]
+
+
+def test_a_broken_report_gives_a_summary_with_the_same_fields(store: JobStore) -> None:
+    store.add_jobs([make_job("a")])
+    got = claim(store, T0)
+    assert got is not None
+    store.complete("a", got.token, {"seed": "seven", "points": "many"}, now=T0 + 1)
+    summary = store.summaries("T")["a"]
+    assert summary["seed"] == "seven"
+    assert "points" not in summary and "teams" not in summary
+
+
+def _drop_summaries(store: JobStore) -> None:
+    """Make the store look as if its reports were stored before summaries existed."""
+    if isinstance(store, SqliteJobStore):
+        with store._write("test") as conn:
+            conn.execute("DELETE FROM summaries")
+    else:
+        assert isinstance(store, MongoJobStore)
+        store._reports.update_many({}, {"$unset": {"summary": ""}})
+
+
+def test_missing_summaries_are_computed_from_the_report_and_stored(
+    store: JobStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sim_ctrl.store.summary import summarize
+
+    store.add_jobs([make_job("a"), make_job("b")])
+    for name in ("a", "b"):
+        got = claim(store, T0)
+        assert got is not None
+        store.complete(name, got.token, small_report(), now=T0 + 1)
+    _drop_summaries(store)
+    assert store.summaries("T") == {name: summarize(small_report()) for name in "ab"}
+
+    def no_reports(name: str) -> None:
+        raise AssertionError(f"read the whole report of {name}")
+
+    monkeypatch.setattr(store, "report", no_reports)
+    assert set(store.summaries("T")) == {"a", "b"}  # stored now: no report is read again
+
+
+def test_a_layout_1_sqlite_file_gets_the_summaries_table(tmp_path: Path) -> None:
+    path = tmp_path / "old.sqlite"
+    store = SqliteJobStore(path)
+    store.add_jobs([make_job("a")])
+    got = claim(store, T0)
+    assert got is not None
+    store.complete("a", got.token, small_report(), now=T0 + 1)
+    with store._write("test") as conn:
+        conn.execute("DROP TABLE summaries")
+        conn.execute("PRAGMA user_version = 1")
+    store.close()
+    reopened = SqliteJobStore(path)
+    assert reopened.summaries("T")["a"]["total-points"] == [40, 5]
+    reopened.close()

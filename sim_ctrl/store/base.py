@@ -19,10 +19,13 @@ tests in tests/test_store_contract.py run against every store.
 from __future__ import annotations
 
 import abc
-from collections.abc import Iterable, Sequence
+import logging
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from sim_ctrl.store.records import Claim, Job, JobParams, JobState
+
+log = logging.getLogger(__name__)
 
 
 class JobStore(abc.ABC):
@@ -69,6 +72,54 @@ class JobStore(abc.ABC):
     @abc.abstractmethod
     def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
         """All reports of a tournament, by job name."""
+
+    def summaries(self, tournament: str) -> dict[str, dict[str, Any]]:
+        """The report summary (`sim_ctrl.store.summary.summarize`) of every
+        completed job of a tournament, by job name: what print-results reads
+        instead of the whole reports.
+
+        A job completed before summaries existed (or with an older summary
+        layout) gets its summary computed from its report now and stored with
+        it; when storing fails (a read-only store) the summary is still
+        returned and the failure logged.
+
+        Raises:
+            StoreError: reading failed.
+        """
+        from sim_ctrl.errors import StoreError
+        from sim_ctrl.store.summary import is_current, summarize
+
+        result: dict[str, dict[str, Any]] = {}
+        backfill: dict[str, tuple[str, dict[str, Any]]] = {}
+        for name, (token, summary) in self._stored_summaries(tournament).items():
+            if is_current(summary):
+                assert summary is not None
+                result[name] = dict(summary)
+                continue
+            report = self.report(name)
+            if report is None:  # requeued meanwhile
+                continue
+            result[name] = summarize(report)
+            backfill[name] = (token, result[name])
+        if backfill:
+            try:
+                self._save_summaries(backfill)
+                log.info("stored %d missing report summaries of %s", len(backfill), tournament)
+            except StoreError as error:
+                log.warning("could not store %d report summaries: %s", len(backfill), error)
+        return result
+
+    @abc.abstractmethod
+    def _stored_summaries(
+        self, tournament: str
+    ) -> dict[str, tuple[str, Mapping[str, Any] | None]]:
+        """Every current report of a tournament (as `reports` selects them), by
+        job name: (the report's token, its stored summary or None)."""
+
+    @abc.abstractmethod
+    def _save_summaries(self, summaries: Mapping[str, tuple[str, dict[str, Any]]]) -> None:
+        """Store summaries by job name, each with the token of the report it
+        summarises (a report replaced since keeps no stale summary)."""
 
     # ---- the queue -------------------------------------------------------
     @abc.abstractmethod

@@ -7,7 +7,9 @@ module that imports pymongo or mongomock (DESIGN: one module per heavy client).
 
 Collections: `jobs` (one document per job, `Job.to_doc()`, unique on name),
 `reports` (one per completed job, unique on name, tagged with the claim
-token that completed it) and `counters` (the last job number per tournament).
+token that completed it, with the report's small `summary` beside it, which
+print-results reads without the report) and `counters` (the last job
+number per tournament).
 Every queue step is a single-document atomic operation; a claim is one
 `find_one_and_update` (after settling expired leases one job at a time, each
 guarded by its token). Queries stay plain and anything summarised is
@@ -33,7 +35,7 @@ import re
 import time
 import uuid
 from collections import Counter
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 from urllib.parse import urlsplit
@@ -53,6 +55,7 @@ from sim_ctrl.store.records import (
     JobState,
     read_report,
 )
+from sim_ctrl.store.summary import summarize
 
 log = logging.getLogger(__name__)
 
@@ -269,6 +272,27 @@ class MongoJobStore(JobStore):
             if tokens.get(doc["name"]) == doc["token"]
         }
 
+    def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Any]]:
+        with self._errors("read"):
+            tokens = self._completed_tokens({"tournament": tournament})
+            docs = list(
+                self._reports.find(
+                    {"tournament": tournament}, {"_id": False, "report": False}
+                ).sort("name", 1)
+            )
+        return {
+            doc["name"]: (doc["token"], doc.get("summary"))
+            for doc in docs
+            if tokens.get(doc["name"]) == doc["token"]
+        }
+
+    def _save_summaries(self, summaries: Mapping[str, tuple[str, dict[str, Any]]]) -> None:
+        with self._errors("store report summaries in"):
+            for name, (token, summary) in summaries.items():
+                self._reports.update_one(
+                    {"name": name, "token": token}, {"$set": {"summary": _json(summary)}}
+                )
+
     # ---- the queue -----------------------------------------------------------
     def _settle_expired(self, now: float) -> None:
         """Count every running job whose lease ran out as a failed try."""
@@ -397,6 +421,7 @@ class MongoJobStore(JobStore):
                 "token": token,
                 "stored_at": now,
                 "report": stored,
+                "summary": _json(summarize(report)),
             }
             try:
                 # replace, not insert: a report left by an interrupted requeue goes.

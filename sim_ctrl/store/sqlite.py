@@ -11,7 +11,9 @@ inside a single transaction.
 Layout: `jobs` keeps the queue fields as columns (the claim query filters and
 sorts on them) and the rest of the job as a JSON `doc`; `reports` holds one
 game report per completed job, tagged with the claim token that completed it;
-`counters` holds the last job number reserved per tournament.
+`counters` holds the last job number reserved per tournament; `summaries`
+the small summary of each report (`sim_ctrl.store.summary`), tagged with the
+report's token, which print-results reads instead of the reports.
 
 The file must be on a local disk: WAL needs memory shared between the
 processes, which network filesystems do not give. A store remembers the
@@ -33,7 +35,7 @@ import threading
 import time
 import uuid
 from collections import Counter
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,7 @@ from typing import Any
 from sim_ctrl.errors import BadStoreUrlError, StoreError, StoreGoneError
 from sim_ctrl.store.base import DuplicateJobError, JobStore
 from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState, read_report
+from sim_ctrl.store.summary import summarize
 
 log = logging.getLogger(__name__)
 
@@ -49,8 +52,9 @@ BUSY_TIMEOUT_SECONDS = 30.0
 up with a StoreError. Claims and completions take milliseconds; 30 s covers a
 slow disk or a long tournament insert without hanging a runner forever."""
 
-SCHEMA_VERSION = 1
-"""`PRAGMA user_version` of the layout below; a newer file is refused."""
+SCHEMA_VERSION = 2
+"""`PRAGMA user_version` of the layout below; a newer file is refused. Layout 2
+added the `summaries` table (a layout-1 file gets it when opened)."""
 
 _IN_CHUNK = 500
 """Names per `IN (...)` list, well below SQLite's limit on bound variables."""
@@ -87,6 +91,11 @@ _SCHEMA = (
     """CREATE TABLE IF NOT EXISTS counters (
         tournament TEXT PRIMARY KEY,
         last INTEGER NOT NULL
+    )""",
+    """CREATE TABLE IF NOT EXISTS summaries (
+        name TEXT PRIMARY KEY,
+        token TEXT NOT NULL,
+        summary TEXT NOT NULL
     )""",
 )
 
@@ -403,6 +412,27 @@ class SqliteJobStore(JobStore):
             ).fetchall()
         return {row["name"]: read_report(row["report"]) for row in rows}
 
+    def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Any]]:
+        with self._read("read") as conn:
+            rows = conn.execute(
+                "SELECT r.name, r.token, s.summary FROM reports r JOIN jobs j ON j.name = r.name "
+                "AND j.claim_token = r.token AND j.status = 'completed' "
+                "LEFT JOIN summaries s ON s.name = r.name AND s.token = r.token "
+                "WHERE r.tournament = ? ORDER BY r.name",
+                (tournament,),
+            ).fetchall()
+        return {
+            row["name"]: (row["token"], row["summary"] and json.loads(row["summary"]))
+            for row in rows
+        }
+
+    def _save_summaries(self, summaries: Mapping[str, tuple[str, dict[str, Any]]]) -> None:
+        with self._write("store report summaries in") as conn:
+            conn.executemany(
+                "INSERT OR REPLACE INTO summaries (name, token, summary) VALUES (?, ?, ?)",
+                [(name, token, _dumps(summary)) for name, (token, summary) in summaries.items()],
+            )
+
     # ---- the queue -----------------------------------------------------------
     def _settle_expired(self, conn: sqlite3.Connection, now: float) -> None:
         """Count every running job whose lease ran out as a failed try."""
@@ -474,6 +504,7 @@ class SqliteJobStore(JobStore):
     ) -> bool:
         now = time.time() if now is None else now
         text = _dumps(report)
+        summary = _dumps(summarize(report))
         if not token:
             return False
         with self._write("complete a job in") as conn:
@@ -495,6 +526,10 @@ class SqliteJobStore(JobStore):
                 "INSERT OR REPLACE INTO reports (name, tournament, token, stored_at, report) "
                 "VALUES (?, ?, ?, ?, ?)",
                 (name, tournament, token, now, text),
+            )
+            conn.execute(
+                "INSERT OR REPLACE INTO summaries (name, token, summary) VALUES (?, ?, ?)",
+                (name, token, summary),
             )
         return True
 
@@ -580,6 +615,7 @@ class SqliteJobStore(JobStore):
                 (_dumps([*json.loads(row["failures"]), note.to_doc()]), now, name),
             )
             conn.execute("DELETE FROM reports WHERE name = ?", (name,))
+            conn.execute("DELETE FROM summaries WHERE name = ?", (name,))
         log.info("%s: requeued (%s)", name, reason)
         return True
 
