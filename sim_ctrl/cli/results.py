@@ -27,9 +27,11 @@ import typer
 
 from sim_ctrl.cli.app import command_app, documented, run
 from sim_ctrl.cli.options import DbOption, FormatOption, OutputFormat, resolve_db
+from sim_ctrl.config import RATING_BOOTSTRAP_SAMPLES
 from sim_ctrl.errors import PermanentError, StoreError
 from sim_ctrl.jobs.model import Job, JobState
 from sim_ctrl.results import format as fmt
+from sim_ctrl.results.ratings import from_rows, rate, text_lines
 from sim_ctrl.results.standings import Results, result_problem, summary, tournament_results
 from sim_ctrl.sim.report import summary_lines, validate_report
 from sim_ctrl.store.base import JobStore, open_store
@@ -133,6 +135,17 @@ def print_results(
             "(slower; --requeue-invalid always does).",
         ),
     ] = False,
+    ratings: Annotated[
+        bool,
+        typer.Option(
+            "--ratings/--no-ratings",
+            help="Rate the teams (Bradley-Terry with draws, bootstrap intervals), with "
+            "points per game, head-to-head and paired-seed comparisons.",
+        ),
+    ] = True,
+    bootstrap: Annotated[
+        int, typer.Option("--bootstrap", min=0, help="Resamples behind the rating intervals.")
+    ] = RATING_BOOTSTRAP_SAMPLES,
     output: FormatOption = OutputFormat.TABLE,
     db: DbOption = None,
     team: Annotated[
@@ -142,7 +155,7 @@ def print_results(
         ),
     ] = None,
 ) -> None:
-    """Print a tournament's standings, games and unfinished jobs (README.md)."""
+    """Print a tournament's standings, ratings, games and unfinished jobs (README.md)."""
     command = "print-results"
     with _store(db, command) as store:
         name = _tournament(store, tournament, command, db)
@@ -152,10 +165,18 @@ def print_results(
             )
         except ValueError as error:
             _usage_error(command, str(error))
+    rated = rate(from_rows(results.games), team or None, samples=bootstrap) if ratings else None
     if output is OutputFormat.JSON:
-        _dump(results.to_dict())
+        doc = results.to_dict()
+        if rated is not None:
+            doc["ratings"] = rated.to_dict()
+        _dump(doc)
         return
-    for line in results_text(results, teams=teams, individual_games=individual_games):
+    lines = results_text(results, teams=teams, individual_games=individual_games)
+    if rated is not None and not (teams or individual_games):
+        at = lines.index("") + 1 + len(fmt.standings_table(results.standings))
+        lines[at:at] = ["", *text_lines(rated)]
+    for line in lines:
         typer.echo(line)
 
 

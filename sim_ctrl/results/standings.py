@@ -529,7 +529,8 @@ def tournament_results(
         store: the job store.
         tournament: the tournament's name (it must exist).
         teams: only these teams' standings and games (and requeues).
-        validate: check every report against the full schema.
+        validate: check every report against the full schema (reads the whole
+            reports; otherwise only their summaries, `JobStore.summaries`).
         requeue_invalid: first send every selected completed job whose report is
             missing, foreign or fails the full schema back to pending
             (`JobStore.requeue`, which drops the report); the results are then
@@ -552,7 +553,10 @@ def tournament_results(
             requeued.append(Requeued(name, problem, done))
         if requeued:
             jobs = store.list_jobs(tournament)
-    results = collect(jobs, store.reports(tournament), teams, full=validate)
+    # The report summaries hold every field the standings read (sim_ctrl.store.summary);
+    # only the full schema check needs the whole reports.
+    reports = store.reports(tournament) if validate else store.summaries(tournament)
+    results = collect(jobs, reports, teams, full=validate)
     results.tournament = tournament
     results.teams = teams
     results.requeued = requeued

@@ -113,8 +113,9 @@ class JobStore(abc.ABC):
     def _stored_summaries(
         self, tournament: str
     ) -> dict[str, tuple[str, Mapping[str, Any] | None]]:
-        """Every current report of a tournament (as `reports` selects them), by
-        job name: (the report's token, its stored summary or None)."""
+        """Every completed job of a tournament, by name: (its claim token, the
+        summary stored with that token or None). `summaries` reads the report
+        of a job without one (and skips a completed job with no report)."""
 
     @abc.abstractmethod
     def _save_summaries(self, summaries: Mapping[str, tuple[str, dict[str, Any]]]) -> None:

@@ -413,16 +413,17 @@ class SqliteJobStore(JobStore):
         return {row["name"]: read_report(row["report"]) for row in rows}
 
     def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Any]]:
+        # From the jobs and summaries tables only: the reports table's rows are
+        # large, and touching 2,000 of them costs more than the rest of print-results.
         with self._read("read") as conn:
             rows = conn.execute(
-                "SELECT r.name, r.token, s.summary FROM reports r JOIN jobs j ON j.name = r.name "
-                "AND j.claim_token = r.token AND j.status = 'completed' "
-                "LEFT JOIN summaries s ON s.name = r.name AND s.token = r.token "
-                "WHERE r.tournament = ? ORDER BY r.name",
+                "SELECT j.name, j.claim_token, s.summary FROM jobs j LEFT JOIN summaries s "
+                "ON s.name = j.name AND s.token = j.claim_token "
+                "WHERE j.tournament = ? AND j.status = 'completed' ORDER BY j.name",
                 (tournament,),
             ).fetchall()
         return {
-            row["name"]: (row["token"], row["summary"] and json.loads(row["summary"]))
+            row["name"]: (row["claim_token"], row["summary"] and json.loads(row["summary"]))
             for row in rows
         }
 
