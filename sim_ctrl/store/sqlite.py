@@ -423,7 +423,7 @@ class SqliteJobStore(JobStore):
                 (tournament,),
             ).fetchall()
         return {
-            row["name"]: (row["claim_token"], row["summary"] and json.loads(row["summary"]))
+            row["name"]: (row["claim_token"], row["summary"] and read_report(row["summary"]))
             for row in rows
         }
 
