@@ -766,3 +766,21 @@ def test_a_layout_1_sqlite_file_gets_the_summaries_table(tmp_path: Path) -> None
     reopened = SqliteJobStore(path)
     assert reopened.summaries("T")["a"]["total-points"] == [40, 5]
     reopened.close()
+
+
+def test_an_sqlite_report_changed_behind_the_store_loses_its_summary(tmp_path: Path) -> None:
+    import sqlite3
+
+    path = tmp_path / "jobs.sqlite"
+    store = SqliteJobStore(path)
+    store.add_jobs([make_job("a"), make_job("b")])
+    for name in "ab":
+        got = claim(store, T0)
+        assert got is not None
+        store.complete(name, got.token, small_report(), now=T0 + 1)
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE reports SET report = '{\"cut' WHERE name = 'a'")
+    summaries = store.summaries("T")
+    assert "not JSON" in str(summaries["a"])  # the store's unreadable-report stand-in
+    assert summaries["b"]["total-points"] == [40, 5]
+    store.close()

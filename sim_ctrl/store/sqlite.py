@@ -97,6 +97,13 @@ _SCHEMA = (
         token TEXT NOT NULL,
         summary TEXT NOT NULL
     )""",
+    # A report changed or removed by anything but complete() (another tool, a hand
+    # edit, a damaged page rewritten) drops its summary, so the next read
+    # summarises the report as it is now.
+    """CREATE TRIGGER IF NOT EXISTS summaries_follow_report_updates
+        AFTER UPDATE ON reports BEGIN DELETE FROM summaries WHERE name = OLD.name; END""",
+    """CREATE TRIGGER IF NOT EXISTS summaries_follow_report_deletes
+        AFTER DELETE ON reports BEGIN DELETE FROM summaries WHERE name = OLD.name; END""",
 )
 
 # Job fields kept as columns; the others go into the JSON `doc` column.
