@@ -157,3 +157,29 @@ def test_quiet_prints_only_results(tmp_path: Path) -> None:
     assert loud.exit_code == quiet.exit_code == 0
     assert "seed 1:" in loud.output and quiet.output == ""
     assert report.is_file()
+
+
+@pytest.mark.parametrize(
+    ("script", "args", "words"),
+    [
+        ("rcll-refbox", ["--port", "abc"], "Invalid value for '--port'"),
+        ("sim-ctrl", ["play", "--team-cyan", "nope"], "unknown agent 'nope'"),
+        ("create-sim-job", [], "name one tournament"),
+        ("rcll-agent", ["greedy"], "name the team"),
+    ],
+)
+def test_a_usage_error_is_one_line(script: str, args: list[str], words: str) -> None:
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [str(Path(sys.executable).parent / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], result.stderr
+    assert lines[0].startswith(f"{script}") and "-h)" in lines[0]

@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from typing import Annotated, Any, TypeVar
 
 import typer
+from typer._click.exceptions import UsageError  # typer 0.29 vendors click (pinned)
 from typer.core import TyperCommand
 
 from sim_ctrl import __version__
@@ -99,13 +100,42 @@ def _shared_params() -> tuple[Any, ...]:
     return params
 
 
+class OneLineUsageError(UsageError):
+    """A usage error printed as one line on stderr: `command: what to fix (-h for help)`."""
+
+    def __init__(self, error: UsageError, command: str) -> None:
+        super().__init__(f"{command}: {error.format_message()} (see {command} -h)")
+        self.exit_code = error.exit_code
+
+    def show(self, file: Any = None) -> None:
+        typer.echo(self.message, err=True)
+
+
 class Command(TyperCommand):
-    """A typer command with the options every sim_ctrl command has."""
+    """A typer command with the options every sim_ctrl command has, whose usage
+    errors (a bad option value, a missing argument) are one line."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         names = {name for param in self.params for name in getattr(param, "opts", [])}
         self.params += [p for p in _shared_params() if not names & set(p.opts)]
+
+    def make_context(self, info_name: Any, args: Any, parent: Any = None, **extra: Any) -> Any:
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except OneLineUsageError:
+            raise
+        except UsageError as error:
+            path = error.ctx.command_path if error.ctx is not None else str(info_name)
+            raise OneLineUsageError(error, path) from error
+
+    def invoke(self, ctx: Any) -> Any:
+        try:
+            return super().invoke(ctx)
+        except OneLineUsageError:
+            raise
+        except UsageError as error:
+            raise OneLineUsageError(error, ctx.command_path) from error
 
 
 def documented(
