@@ -72,3 +72,26 @@ def default_templates_dir() -> Path:
 
 def default_logs_dir() -> Path:
     return Path(platformdirs.user_data_dir("sim_ctrl")) / "logs"
+
+
+# ---- the Kubernetes backend (sim_ctrl.runner.backends.kubernetes) ----------------
+ENV_KUBE_CONTEXT = "SIM_CTRL_KUBE_CONTEXT"
+"""The kubeconfig context run-sim-jobs uses (`--kube-context`); the file is KUBECONFIG's."""
+ENV_IMAGE_PULL_SECRETS = "SIM_CTRL_IMAGE_PULL_SECRETS"
+"""Comma-separated Secrets of the runner's namespace copied into every game namespace."""
+KUBE_UNSCHEDULABLE_SECONDS = 120.0
+"""Wall seconds a game pod may stay Unschedulable before the try fails (a cluster
+autoscaler needs a minute or two to add a node)."""
+KUBE_WATCH_SECONDS = 60
+"""Seconds a pod watch asks the API server to keep open; then it is renewed by a list."""
+KUBE_REQUEST_TIMEOUT_SECONDS = 30.0
+"""Wall seconds an API request (and a watch's silence beyond its own length) may take."""
+KUBE_API_ATTEMPTS = 6
+"""Tries of an API call answered 429 or 5xx (or not at all) before the try of the game fails."""
+KUBE_BACKOFF_SECONDS = 0.25
+"""First wait before retrying an API call; doubled per retry, with full jitter."""
+KUBE_BACKOFF_MAX_SECONDS = 8.0
+"""Longest wait between two tries of an API call (a Retry-After header may ask for more)."""
+KUBE_NAMESPACE_GONE_SECONDS = 120.0
+"""Wall seconds a leftover namespace of a dead claim may take to disappear before the
+new try gives up (deleting a namespace waits for its pods to stop)."""

@@ -200,7 +200,13 @@ def run_job(
     """
     job = claim.job
     namespace = game_namespace(job.name, job.tries)
-    context = GameContext(job_name=job.name, namespace=namespace)
+    context = GameContext(
+        job_name=job.name,
+        namespace=namespace,
+        tournament=job.tournament,
+        claim_token=claim.token,
+        worker=claim.worker,
+    )
     outcome = JobOutcome(job.name, job.tries, namespace, Result.LOST)
     timings = outcome.timings
     timings.claim = claim_seconds

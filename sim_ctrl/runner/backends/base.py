@@ -26,6 +26,12 @@ class GameContext:
     job_name: str
     namespace: str
     """A DNS-1123 name unique per game (and per try), e.g. sim-t-000007-1."""
+    tournament: str = ""
+    claim_token: str = ""
+    """The claim this try runs under (a cluster backend labels its objects with it, so
+    that leftovers of claims that are no longer running can be found and removed)."""
+    worker: str = ""
+    """The runner (worker thread) playing the try."""
 
 
 @dataclass
