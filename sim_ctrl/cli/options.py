@@ -103,7 +103,7 @@ BackendOption = Annotated[
     typer.Option(
         "--backend",
         envvar=ENV_BACKEND,
-        help="local (docker and kubernetes: not available yet).",
+        help="local or kubernetes (docker: not available yet).",
     ),
 ]
 

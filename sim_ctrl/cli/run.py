@@ -35,6 +35,8 @@ from sim_ctrl.cli.options import (
     resolve_templates,
 )
 from sim_ctrl.config import (
+    ENV_IMAGE_PULL_SECRETS,
+    ENV_KUBE_CONTEXT,
     ENV_LOGS,
     GAME_TIMEOUT_SECONDS,
     HEARTBEAT_SECONDS,
@@ -56,11 +58,17 @@ from sim_ctrl.runner.progress import ProgressLine
 
 log = logging.getLogger(__name__)
 
-BACKENDS_LATER = ("docker", "kubernetes")
+BACKENDS_LATER = ("docker",)
 EXIT_BAD_INPUT = 2
 
 
-def make_backend_factory(name: str, logs_dir: Path | None) -> BackendFactory:
+def make_backend_factory(
+    name: str,
+    logs_dir: Path | None,
+    *,
+    kube_context: str | None = None,
+    image_pull_secrets: tuple[str, ...] = (),
+) -> BackendFactory:
     """A factory of the named backend.
 
     Raises:
@@ -73,13 +81,22 @@ def make_backend_factory(name: str, logs_dir: Path | None) -> BackendFactory:
             return LocalBackend(logs_dir)
 
         return local
+    if name == "kubernetes":
+        from sim_ctrl.runner.backends.kubernetes import KubernetesBackend, KubeSettings
+
+        settings = KubeSettings(context=kube_context, pull_secrets=image_pull_secrets)
+
+        def kube() -> Backend:
+            return KubernetesBackend(logs_dir, settings)
+
+        return kube
     if name in BACKENDS_LATER:
         raise typer.BadParameter(
-            f"the {name} backend is not available yet; use --backend local",
+            f"the {name} backend is not available yet; use --backend local or kubernetes",
             param_hint="--backend",
         )
     raise typer.BadParameter(
-        f"unknown backend {name!r}; choose local (docker and kubernetes are coming)",
+        f"unknown backend {name!r}; choose local or kubernetes (docker is coming)",
         param_hint="--backend",
     )
 
@@ -166,6 +183,24 @@ def run_sim_jobs(
             help="This runner's name in the store (default: HOST-PID).", show_default=False
         ),
     ] = None,
+    kube_context: Annotated[
+        str | None,
+        typer.Option(
+            envvar=ENV_KUBE_CONTEXT,
+            help="--backend kubernetes: the kubeconfig context (the file is KUBECONFIG's; "
+            "inside the cluster the pod's service account is used).",
+            show_default=False,
+        ),
+    ] = None,
+    image_pull_secret: Annotated[
+        list[str] | None,
+        typer.Option(
+            envvar=ENV_IMAGE_PULL_SECRETS,
+            help="--backend kubernetes: a Secret of the runner's namespace copied into every "
+            "game namespace for pulling images (repeatable).",
+            show_default=False,
+        ),
+    ] = None,
     progress: Annotated[bool, typer.Option(help="Show the progress line on stderr.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
     output: FormatOption = OutputFormat.TABLE,
@@ -178,7 +213,12 @@ def run_sim_jobs(
     logs_dir = (logs_basedir or default_logs_dir()) if retain_logs else None
     if logs_basedir is not None and not retain_logs:
         typer.echo("run-sim-jobs: --logs-basedir has no effect without --retain-logs", err=True)
-    factory = make_backend_factory(backend, logs_dir)
+    factory = make_backend_factory(
+        backend,
+        logs_dir,
+        kube_context=kube_context,
+        image_pull_secrets=tuple(image_pull_secret or ()),
+    )
     try:
         options = RunOptions(
             tournament=tournament,

@@ -203,9 +203,9 @@ def run_job(
     context = GameContext(
         job_name=job.name,
         namespace=namespace,
+        claim=hashlib.sha256(f"claim:{claim.token}".encode()).hexdigest()[:16],
+        runner=claim.worker,
         tournament=job.tournament,
-        claim_token=claim.token,
-        worker=claim.worker,
     )
     outcome = JobOutcome(job.name, job.tries, namespace, Result.LOST)
     timings = outcome.timings

@@ -11,8 +11,8 @@ the containers' start times, each container Terminated with its exit code
 and reason, the phase Succeeded or Failed. Deleting a pod (or its
 namespace) stops its processes: SIGTERM, then SIGKILL.
 
-Faults: `missing_images` (those pods wait in ErrImagePull, then
-ImagePullBackOff), `unschedulable` (a predicate on pods: PodScheduled False,
+Faults: `pull_fails` (a predicate on pod and image: those pods wait in
+ErrImagePull, then ImagePullBackOff), `unschedulable` (a predicate on pods: PodScheduled False,
 Unschedulable), `hold` (a predicate: such pods stay in ContainerCreating
 until `release`).
 """
@@ -32,11 +32,11 @@ from pathlib import Path
 from typing import IO, Any
 
 from fake_kube.server import FakeCluster, Obj, now_rfc3339
+from sim_ctrl import lifeline
 from sim_ctrl.runner.backends.base import GameContext
 from sim_ctrl.runner.backends.local import (
     allocate_address,
     declared_ports,
-    image_repository,
     plan_game,
     release_address,
 )
@@ -69,7 +69,8 @@ class FakeKubelet:
     def __init__(self, cluster: FakeCluster, workdir: Path | None = None) -> None:
         self.cluster = cluster
         self.workdir = workdir or Path(tempfile.mkdtemp(prefix="fake-kubelet-"))
-        self.missing_images: set[str] = set()
+        self.pull_fails: Callable[[Obj, str], bool] | None = None
+        """(pod, image) -> whether pulling the image fails (ErrImagePull, ImagePullBackOff)."""
         self.unschedulable: PodPredicate | None = None
         self.hold: PodPredicate | None = None
         self._released = threading.Event()
@@ -133,7 +134,7 @@ class FakeKubelet:
             return
         waiting = [self._waiting(c, "ContainerCreating") for c in containers]
         self._status(pod, conditions=[_condition("PodScheduled")], containerStatuses=waiting)
-        missing = [c for c in containers if image_repository(c["image"]) in self.missing_images]
+        missing = [c for c in containers if self.pull_fails and self.pull_fails(pod, c["image"])]
         if missing:
             for reason in ("ErrImagePull", "ImagePullBackOff"):
                 time.sleep(0.05)
@@ -169,7 +170,9 @@ class FakeKubelet:
             for container in ended:
                 if container.reader is not None:
                     container.reader.join()
-                finished[container.name] = _terminated(container.popen.returncode, container.started)
+                finished[container.name] = _terminated(
+                    container.popen.returncode, container.started
+                )
             self._status(
                 pod,
                 containerStatuses=[
@@ -249,6 +252,7 @@ class FakeKubelet:
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                preexec_fn=lifeline.parent_death_hook(),  # gone with the test process
             )
             running = _Container(container.container, popen, path)
             running.reader = threading.Thread(

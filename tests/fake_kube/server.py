@@ -253,9 +253,8 @@ class FakeCluster:
         name = metadata.get("name")
         if not name:
             raise ApiError(422, f"{kind}: metadata.name: Required value")
-        if resource != "namespaces":
-            if metadata.setdefault("namespace", namespace) != namespace:
-                raise ApiError(400, "the namespace of the object does not match the URL")
+        if resource != "namespaces" and metadata.setdefault("namespace", namespace) != namespace:
+            raise ApiError(400, "the namespace of the object does not match the URL")
         if self.validator is not None:
             try:
                 self.validator.validate([obj])
@@ -328,7 +327,9 @@ class FakeCluster:
             self._bump("MODIFIED", "pods", namespace, obj)
             deleting = copy.deepcopy(obj)
             if self.listeners:
-                threading.Thread(target=self._notify, args=("DELETING", deleting), daemon=True).start()
+                threading.Thread(
+                    target=self._notify, args=("DELETING", deleting), daemon=True
+                ).start()
             else:
                 self.remove_pod(namespace, name)
         return copy.deepcopy(obj)
@@ -444,7 +445,13 @@ class _Handler(BaseHTTPRequestHandler):
             self.server.cluster.requests.append((verb, resource, namespace, status))
 
     def _serve(
-        self, verb: str, resource: str, namespace: str, name: str, sub: str, body: Obj,
+        self,
+        verb: str,
+        resource: str,
+        namespace: str,
+        name: str,
+        sub: str,
+        body: Obj,
         query: dict[str, str],
     ) -> Obj:
         cluster = self.server.cluster
@@ -488,16 +495,14 @@ class _Handler(BaseHTTPRequestHandler):
         container = query.get("container") or (containers[0] if len(containers) == 1 else "")
         if container not in containers:
             raise ApiError(
-                400, f"a container name must be specified for pod {name}, choose one of: "
-                f"{containers}"
+                400,
+                f"a container name must be specified for pod {name}, choose one of: {containers}",
             )
         text = cluster.log_reader(namespace, name, container) if cluster.log_reader else None
         if text is None:
             raise ApiError(400, f'container "{container}" in pod "{name}" is waiting to start')
         if query.get("timestamps") not in ("true", "1"):
-            text = "".join(
-                line.partition(" ")[2] for line in text.splitlines(keepends=True)
-            )
+            text = "".join(line.partition(" ")[2] for line in text.splitlines(keepends=True))
         return text
 
     # ---- watch --------------------------------------------------------------------

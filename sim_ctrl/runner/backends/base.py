@@ -26,12 +26,15 @@ class GameContext:
     job_name: str
     namespace: str
     """A DNS-1123 name unique per game (and per try), e.g. sim-t-000007-1."""
+    claim: str = ""
+    """A digest of the claim token: labels what the game starts, so that leftovers of
+    claims that are no longer running can be told from a live game."""
+    runner: str = ""
+    """The runner (worker) that plays the game."""
+    store: str = ""
+    """A digest naming the job store the claim is in."""
     tournament: str = ""
-    claim_token: str = ""
-    """The claim this try runs under (a cluster backend labels its objects with it, so
-    that leftovers of claims that are no longer running can be found and removed)."""
-    worker: str = ""
-    """The runner (worker thread) playing the try."""
+    """The job's tournament (a cluster backend labels the game's namespace with it)."""
 
 
 @dataclass

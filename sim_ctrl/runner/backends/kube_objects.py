@@ -40,7 +40,10 @@ LABEL_MANAGED = "app.kubernetes.io/managed-by"
 MANAGED_BY = "sim-ctrl"
 LABEL_JOB = "sim-ctrl/job"
 LABEL_TOURNAMENT = "sim-ctrl/tournament"
-LABEL_CLAIM = "sim-ctrl/claim-token"
+LABEL_CLAIM = "sim-ctrl/claim"
+"""A digest of the claim token (`GameContext.claim`)."""
+LABEL_STORE = "sim-ctrl/store"
+"""A digest naming the job store (`GameContext.store`)."""
 LABEL_RUNNER = "sim-ctrl/runner"
 COMPONENT_LABEL = "sim-ctrl/component"
 """Pod label set by the templates: `sim` for the simulation base pod, `team` for team pods."""
@@ -104,8 +107,9 @@ def game_namespace_object(context: GameContext, job: str) -> Manifest:
         LABEL_MANAGED: MANAGED_BY,
         LABEL_JOB: job,
         LABEL_TOURNAMENT: label_safe(context.tournament),
-        LABEL_CLAIM: label_safe(context.claim_token),
-        LABEL_RUNNER: label_safe(context.worker),
+        LABEL_CLAIM: label_safe(context.claim),
+        LABEL_RUNNER: label_safe(context.runner),
+        LABEL_STORE: label_safe(context.store),
     }
     return {
         "apiVersion": "v1",
@@ -116,7 +120,7 @@ def game_namespace_object(context: GameContext, job: str) -> Manifest:
             "annotations": {
                 ANNOTATION_JOB: context.job_name,
                 ANNOTATION_TOURNAMENT: context.tournament,
-                ANNOTATION_RUNNER: context.worker,
+                ANNOTATION_RUNNER: context.runner,
             },
         },
     }
@@ -137,9 +141,7 @@ def harden_pod(pod: Manifest, pull_secrets: list[str]) -> Manifest:
     spec["automountServiceAccountToken"] = False
     spec.setdefault("enableServiceLinks", False)
     pod_security = spec.setdefault("securityContext", {})
-    pod_security.update(
-        {"runAsNonRoot": True, "seccompProfile": {"type": "RuntimeDefault"}}
-    )
+    pod_security.update({"runAsNonRoot": True, "seccompProfile": {"type": "RuntimeDefault"}})
     pod_security.setdefault("runAsUser", NON_ROOT_UID)
     pod_security.setdefault("runAsGroup", NON_ROOT_UID)
     volumes = spec.setdefault("volumes", [])

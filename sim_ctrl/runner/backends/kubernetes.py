@@ -39,7 +39,7 @@ import random
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Collection
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -199,7 +199,12 @@ class KubeApi:
             response.release_conn()
 
     def text(
-        self, verb: str, resource: str, namespace: str, function: Callable[..., Any], *args: Any,
+        self,
+        verb: str,
+        resource: str,
+        namespace: str,
+        function: Callable[..., Any],
+        *args: Any,
         **kwargs: Any,
     ) -> str:
         response = self.call(
@@ -353,7 +358,10 @@ class _PodWatcher(threading.Thread):
             self.namespace,
             resource_version=version,
             timeout_seconds=settings.watch_seconds,
-            _request_timeout=(settings.request_timeout, settings.watch_seconds + settings.request_timeout),
+            _request_timeout=(
+                settings.request_timeout,
+                settings.watch_seconds + settings.request_timeout,
+            ),
         )
         for event in stream:
             if self._stopped.is_set():
@@ -452,7 +460,7 @@ class KubernetesBackend(Backend):
         return KubeHandle(context, created_pods, watcher)
 
     def _create(self, resource: str, namespace: str, body: Manifest) -> None:
-        creators = {
+        creators: dict[str, Callable[..., Any]] = {
             "pods": self.api.core.create_namespaced_pod,
             "services": self.api.core.create_namespaced_service,
             "configmaps": self.api.core.create_namespaced_config_map,
@@ -481,7 +489,7 @@ class KubernetesBackend(Backend):
             if existing is None:
                 continue  # gone in between
             labels = existing["metadata"].get("labels") or {}
-            if labels.get(objs.LABEL_CLAIM) == objs.label_safe(context.claim_token):
+            if labels.get(objs.LABEL_CLAIM) == objs.label_safe(context.claim):
                 return  # our own create, answered late
             if (existing.get("status") or {}).get("phase") != "Terminating":
                 log.warning(
@@ -510,12 +518,14 @@ class KubernetesBackend(Backend):
     def _sweep_earlier_tries(self, job: str, context: GameContext) -> None:
         """Delete namespaces of this job's earlier claims (a runner died mid-game)."""
         selector = f"{objs.LABEL_MANAGED}={objs.MANAGED_BY},{objs.LABEL_JOB}={job}"
-        mine = objs.label_safe(context.claim_token)
+        mine = objs.label_safe(context.claim)
         for namespace in self._namespaces(selector):
             labels = namespace["metadata"].get("labels") or {}
             name = namespace["metadata"]["name"]
             if labels.get(objs.LABEL_CLAIM) != mine and name != context.namespace:
-                log.info("%s: deleting the namespace of an earlier try (%s)", context.namespace, name)
+                log.info(
+                    "%s: deleting the namespace of an earlier try (%s)", context.namespace, name
+                )
                 self._delete_namespace(name)
 
     def _namespaces(self, selector: str) -> list[Manifest]:
@@ -688,21 +698,28 @@ class KubernetesBackend(Backend):
             log.error("cannot delete namespace %s: %s", name, error)
 
     # ---- cleanup -------------------------------------------------------------------
-    def cleanup(self, active_claims: Collection[str]) -> list[str]:
-        """Delete the game namespaces whose claim token is not among `active_claims`.
+    def cleanup(self, store: str, is_live: Callable[[str, str], bool]) -> list[str]:
+        """Delete the game namespaces of `store` whose claims are no longer live.
+
+        Args:
+            store: the store digest (`GameContext.store`); other stores' games stay.
+            is_live: whether a (job name, claim digest) is still current.
 
         Returns:
-            The namespaces whose deletion was requested.
+            One line per namespace whose deletion was requested.
         """
-        active = {objs.label_safe(token) for token in active_claims}
+        selector = f"{objs.LABEL_MANAGED}={objs.MANAGED_BY}"
+        if store:
+            selector += f",{objs.LABEL_STORE}={objs.label_safe(store)}"
         removed = []
-        for namespace in self._namespaces(f"{objs.LABEL_MANAGED}={objs.MANAGED_BY}"):
-            labels = namespace["metadata"].get("labels") or {}
-            if objs.LABEL_CLAIM in labels and labels[objs.LABEL_CLAIM] not in active:
-                name = namespace["metadata"]["name"]
-                log.info("deleting namespace %s (claim %s is not running)", name, labels[objs.LABEL_CLAIM])
-                self._delete_namespace(name)
-                removed.append(name)
+        for namespace in self._namespaces(selector):
+            metadata = namespace["metadata"]
+            job = (metadata.get("annotations") or {}).get(objs.ANNOTATION_JOB, "")
+            claim = (metadata.get("labels") or {}).get(objs.LABEL_CLAIM, "")
+            if not job or not claim or is_live(job, claim):
+                continue
+            self._delete_namespace(metadata["name"])
+            removed.append(f"namespace {metadata['name']} (job {job}, claim {claim})")
         return removed
 
     def close(self) -> None:
