@@ -110,11 +110,11 @@ def test_a_watch_dropped_mid_game_is_re_listed_and_the_game_completes(
     kube: FakeKube, db: str, store: JobStore, templates: Path
 ) -> None:
     one_game(store, templates)
-    kube.cluster.drop_watch(times=1, after_events=2)
+    kube.cluster.drop_watch(times=2)
     summary = play(db, templates, kube)
     assert summary.completed == 1, summary.outcomes
     calls = kube.cluster.calls()
-    assert calls["watch pods"] >= 2 and calls["list pods"] >= 2
+    assert calls["watch pods"] >= 3 and calls["list pods"] >= 3
 
 
 def test_410_gone_is_answered_by_a_new_list(

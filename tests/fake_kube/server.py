@@ -25,6 +25,7 @@ Used by tests/test_kube_*.py and benchmarks/bench_kube.py together with
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import re
@@ -187,7 +188,7 @@ class FakeCluster:
         with self.lock:
             self.faults.append(Fault(verb, resource, delay=seconds, times=times))
 
-    def drop_watch(self, times: int = 1, after_events: int = 1) -> None:
+    def drop_watch(self, times: int = 1, after_events: int = 0) -> None:
         """Cut the next watch connection(s) abruptly after `after_events` events."""
         with self.lock:
             self.faults.append(Fault("drop", "pods", delay=after_events, times=times))
@@ -548,16 +549,17 @@ class _Handler(BaseHTTPRequestHandler):
         deadline = time.monotonic() + timeout
         sent = 0
         while not cluster.closing:
+            if drop is not None and sent >= drop.delay:
+                # Cut the connection mid-stream: no terminating chunk.
+                with contextlib.suppress(OSError):
+                    self.connection.shutdown(socket.SHUT_RDWR)
+                self.close_connection = True
+                return
             events = cluster.events_after(version, resource, namespace, selector)
-            for rv, kind, obj in events:
+            for rv, kind, obj in events[: None if drop is None else int(drop.delay) - sent]:
                 self._chunk(json.dumps({"type": kind, "object": obj}).encode() + b"\n")
                 version = rv
                 sent += 1
-                if drop is not None and sent >= drop.delay:
-                    # Cut the connection mid-stream: no terminating chunk.
-                    self.connection.shutdown(socket.SHUT_RDWR)
-                    self.close_connection = True
-                    return
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 break
