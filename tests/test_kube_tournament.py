@@ -40,6 +40,14 @@ def templates(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return short_templates(tmp_path_factory.mktemp("kube") / "templates", SHORT_GAME)
 
 
+@pytest.fixture(scope="module")
+def scoring_templates(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Games long enough for greedy and pddl to score (300 s of production)."""
+    return short_templates(
+        tmp_path_factory.mktemp("kube") / "templates", ["--rule", "production_time=300"]
+    )
+
+
 def tournament_standings(db: str, templates: Path, factory, parallel: int = 2):  # type: ignore[no-untyped-def]
     store = open_store(db)
     try:
@@ -58,8 +66,9 @@ def tournament_standings(db: str, templates: Path, factory, parallel: int = 2): 
 
 
 def test_a_tournament_on_kubernetes_has_the_standings_of_the_local_backend(
-    tmp_path: Path, templates: Path
+    tmp_path: Path, scoring_templates: Path
 ) -> None:
+    templates = scoring_templates
     local = tournament_standings(
         f"sqlite:///{tmp_path / 'local.sqlite'}", templates, lambda: LocalBackend()
     )
