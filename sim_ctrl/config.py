@@ -75,6 +75,13 @@ def default_logs_dir() -> Path:
 
 
 # ---- the Kubernetes backend (sim_ctrl.runner.backends.kubernetes) ----------------
+ENV_TOURNAMENT = "SIM_CTRL_TOURNAMENT"
+ENV_PARALLEL = "SIM_CTRL_PARALLEL"
+ENV_RUN_AT_MOST = "SIM_CTRL_RUN_AT_MOST"
+ENV_RETAIN_LOGS = "SIM_CTRL_RETAIN_LOGS"
+ENV_WORKER = "SIM_CTRL_WORKER"
+"""run-sim-jobs options as environment variables (the cluster Job sets them; the
+worker name comes from the downward API: the runner pod's name)."""
 ENV_KUBE_CONTEXT = "SIM_CTRL_KUBE_CONTEXT"
 """The kubeconfig context run-sim-jobs uses (`--kube-context`); the file is KUBECONFIG's."""
 ENV_IMAGE_PULL_SECRETS = "SIM_CTRL_IMAGE_PULL_SECRETS"

@@ -199,7 +199,7 @@ def test_an_image_that_cannot_be_pulled_fails_the_try_which_is_retried(
         pod["metadata"]["namespace"] == first and "agent" in image
     )
     summary = play(db, templates, kube)
-    assert (summary.requeued, summary.completed) == (1, 1), summary.outcomes
+    assert (summary.requeued, summary.completed) == (1, 1), [o.reason for o in summary.outcomes]
     reason = summary.outcomes[0].reason
     assert "ErrImagePull" in reason or "ImagePullBackOff" in reason
     assert "sim-ctrl/agent" in reason

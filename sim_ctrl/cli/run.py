@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 from pathlib import Path
 from types import FrameType
@@ -38,6 +39,11 @@ from sim_ctrl.config import (
     ENV_IMAGE_PULL_SECRETS,
     ENV_KUBE_CONTEXT,
     ENV_LOGS,
+    ENV_PARALLEL,
+    ENV_RETAIN_LOGS,
+    ENV_RUN_AT_MOST,
+    ENV_TOURNAMENT,
+    ENV_WORKER,
     GAME_TIMEOUT_SECONDS,
     HEARTBEAT_SECONDS,
     LEASE_SECONDS,
@@ -84,7 +90,11 @@ def make_backend_factory(
     if name == "kubernetes":
         from sim_ctrl.runner.backends.kubernetes import KubernetesBackend, KubeSettings
 
-        settings = KubeSettings(context=kube_context, pull_secrets=image_pull_secrets)
+        settings = KubeSettings(
+            context=kube_context or os.environ.get(ENV_KUBE_CONTEXT) or None,
+            pull_secrets=image_pull_secrets
+            or tuple(os.environ.get(ENV_IMAGE_PULL_SECRETS, "").replace(",", " ").split()),
+        )
 
         def kube() -> Backend:
             return KubernetesBackend(logs_dir, settings)
@@ -122,16 +132,25 @@ def run_sim_jobs(
         typer.Option(
             "--tournament",
             "-t",
+            envvar=ENV_TOURNAMENT,
             help="Only jobs of this tournament (default: any).",
             show_default=False,
         ),
     ] = None,
-    parallel: Annotated[int, typer.Option(min=1, help="Games at the same time.")] = 1,
+    parallel: Annotated[
+        int, typer.Option(envvar=ENV_PARALLEL, min=1, help="Games at the same time.")
+    ] = 1,
     run_at_most: Annotated[
-        int | None, typer.Option(min=1, help="Claim at most this many jobs, then stop.")
+        int | None,
+        typer.Option(
+            envvar=ENV_RUN_AT_MOST, min=1, help="Claim at most this many jobs, then stop."
+        ),
     ] = None,
     retain_logs: Annotated[
-        bool, typer.Option(help="Keep every container's output under --logs-basedir.")
+        bool,
+        typer.Option(
+            envvar=ENV_RETAIN_LOGS, help="Keep every container's output under --logs-basedir."
+        ),
     ] = False,
     logs_basedir: Annotated[
         Path | None,
@@ -180,6 +199,7 @@ def run_sim_jobs(
     worker: Annotated[
         str | None,
         typer.Option(
+            envvar=ENV_WORKER,
             help="This runner's name in the store (default: HOST-PID).", show_default=False
         ),
     ] = None,
