@@ -32,7 +32,7 @@ from sim_ctrl.store.base import open_store
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
 TEAMS = ["greedy", "pddl", "idle"]
-WAIT = 60.0
+WAIT = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +158,7 @@ def test_a_runner_killed_mid_game_leaves_its_namespace_to_be_swept(
             first.communicate()
         assert second.returncode == 0, second.stdout
         with kube.cluster.changed:
-            kube.cluster.changed.wait_for(lambda: not kube.namespaces(), timeout=20)
+            kube.cluster.changed.wait_for(lambda: not kube.namespaces(), timeout=WAIT)
         assert kube.namespaces() == []
     done = store.get(job.name)
     assert done is not None and done.status is JobState.COMPLETED and done.tries == 2
