@@ -23,7 +23,13 @@ from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job
 from sim_ctrl.runner.backends import kube_objects as objs
 from sim_ctrl.runner.backends.kubernetes import KubernetesBackend, KubeSettings
-from sim_ctrl.runner.controller import RunOptions, RunSummary, game_namespace, run_sim_jobs
+from sim_ctrl.runner.controller import (
+    Result,
+    RunOptions,
+    RunSummary,
+    game_namespace,
+    run_sim_jobs,
+)
 from sim_ctrl.store.base import JobStore, open_store
 
 
@@ -68,6 +74,11 @@ def play(
             **options,
         ),
     )
+
+
+def results(summary: RunSummary) -> list[Result]:
+    """The run's tries in order, as the runner saw them."""
+    return [outcome.result for outcome in summary.outcomes]
 
 
 def wait_gone(kube: FakeKube, namespace: str) -> None:
@@ -184,7 +195,7 @@ def test_api_errors_beyond_the_retries_fail_the_try(
         one_game(store, templates)
         kube.cluster.fail("create", "services", 500, times=3)
         summary = play(db, templates, kube)
-    assert summary.requeued == 1 and summary.completed == 1
+    assert results(summary) == [Result.REQUEUED, Result.COMPLETED]
     assert "create services" in summary.outcomes[0].reason
     assert "500" in summary.outcomes[0].reason
 
@@ -199,7 +210,7 @@ def test_an_image_that_cannot_be_pulled_fails_the_try_which_is_retried(
         pod["metadata"]["namespace"] == first and "agent" in image
     )
     summary = play(db, templates, kube)
-    assert (summary.requeued, summary.completed) == (1, 1), [o.reason for o in summary.outcomes]
+    assert results(summary) == [Result.REQUEUED, Result.COMPLETED], summary.outcomes
     reason = summary.outcomes[0].reason
     assert "ErrImagePull" in reason or "ImagePullBackOff" in reason
     assert "sim-ctrl/agent" in reason
