@@ -189,11 +189,13 @@ def main() -> int:
             f"{capped * cluster_side:.0f} req/s from kubelets, scheduler, namespace controller "
             f"(~{per_game_total:.0f} per game)"
         )
-        writes = capped * 3 + concurrent / HEARTBEAT_SECONDS
+        writes = capped * 2 + concurrent / HEARTBEAT_SECONDS
         print(
-            f"      MongoDB: {writes:.0f} writes/s (claim, complete, fail? + heartbeats of "
-            f"{concurrent} games every {HEARTBEAT_SECONDS:g} s)"
+            f"      MongoDB: {writes:.0f} writes/s (claim + complete per game, and the "
+            f"heartbeats of {concurrent} games every {HEARTBEAT_SECONDS:g} s)"
         )
+        bottleneck = "namespace deletion" if rate > namespace_rate else "node capacity (cores)"
+        print(f"      first bottleneck: {bottleneck}")
     print(
         f"   watch connections: {concurrent} (one pod watch per running game), "
         f"re-opened every watch timeout"
