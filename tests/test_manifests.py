@@ -115,3 +115,11 @@ def test_the_store_url_points_at_the_mongodb_statefulset() -> None:
     host = f"{statefulset['metadata']['name']}-0.{service['metadata']['name']}."
     assert url.startswith(f"mongodb://{host}{service['metadata']['namespace']}.svc")
     assert statefulset["spec"]["volumeClaimTemplates"][0]["spec"]["resources"]
+
+
+def test_the_e2e_script_says_so_when_there_is_no_cluster() -> None:
+    script = MANIFESTS.parent / "scripts" / "k8s-e2e"
+    env = {"PATH": "/usr/bin:/bin"}
+    done = subprocess.run([str(script)], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "KUBECONFIG is not set" in done.stdout and "nothing was run" in done.stdout
