@@ -645,6 +645,7 @@ class LocalBackend(Backend):
                 stdout=log_file,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
+                # SIGKILLed when the starting thread ends: start and tear down in one thread.
                 preexec_fn=lifeline.parent_death_hook(),
             )
         except OSError as error:
