@@ -20,6 +20,7 @@ until `release`).
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
 import signal
 import subprocess
@@ -41,6 +42,8 @@ from sim_ctrl.runner.backends.local import (
     release_address,
 )
 
+_PLAN_WRITES_FILES = "workdir" in inspect.signature(plan_game).parameters
+"""Whether the local backend's planning places volume files below a workdir."""
 STOP_SECONDS = 5.0
 POLL_SECONDS = 0.02
 """Wall seconds between checks whether a container ended."""
@@ -226,10 +229,13 @@ class FakeKubelet:
                 self._addresses[namespace] = (allocate_address(namespace, ports), 0)
             address, users = self._addresses[namespace]
             self._addresses[namespace] = (address, users + 1)
+        workdir = self.workdir / namespace
+        context = GameContext(job_name=namespace, namespace=namespace)
         try:
-            plan = plan_game(
-                [*objects, pod], GameContext(job_name=namespace, namespace=namespace), address
-            )
+            if _PLAN_WRITES_FILES:  # volume files (Secrets, ConfigMaps) go below the workdir
+                plan = plan_game([*objects, pod], context, address, workdir=workdir)
+            else:
+                plan = plan_game([*objects, pod], context, address)
         except Exception as error:
             self._status(
                 pod,
@@ -239,10 +245,11 @@ class FakeKubelet:
                 ],
             )
             return None
-        folder = self.workdir / namespace / name
+        folder = workdir / name
         folder.mkdir(parents=True, exist_ok=True)
         started: list[_Container] = []
         for container in plan.containers:
+            _write_volumes(workdir, container)
             path = folder / f"{container.container}.log"
             popen = subprocess.Popen(
                 container.argv,
@@ -317,6 +324,18 @@ class FakeKubelet:
                 with contextlib.suppress(ProcessLookupError, PermissionError):
                     os.killpg(container.popen.pid, signal.SIGKILL)
                 container.popen.wait()
+
+
+def _write_volumes(workdir: Path, container: Any) -> None:
+    """The container's volume files and emptyDirs, where its plan expects them."""
+    for scratch in getattr(container, "scratch_dirs", []):
+        (workdir / scratch).mkdir(parents=True, exist_ok=True, mode=0o700)
+    for local_file in getattr(container, "files", []):
+        path = workdir / local_file.relative_path
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, local_file.mode)
+        with os.fdopen(descriptor, "wb") as out:
+            out.write(local_file.content)
 
 
 def _copy_with_timestamps(stream: IO[bytes], path: Path) -> None:
