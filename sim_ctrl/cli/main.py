@@ -4,7 +4,8 @@
 run a game over TCP; `create-sim-job`, `create-tournament`, `update-jobs`,
 `run-sim-jobs`, `print-results`, `print-job-info`, `cancel-jobs` and
 `requeue-jobs` run
-tournaments (each is also its own console script).
+tournaments (each is also its own console script); `plot-results`,
+`get-delivery-times`, `get-logs` and `view` (the game viewer) look at them.
 """
 
 from __future__ import annotations
@@ -30,10 +31,12 @@ from sim_ctrl.cli.options import (
     parse_rules,
     write_report_file,
 )
+from sim_ctrl.cli.plots import get_delivery_times, get_logs, plot_results
 from sim_ctrl.cli.refbox import refbox as refbox_command
 from sim_ctrl.cli.results import cancel_jobs, print_job_info, print_results, requeue_jobs
 from sim_ctrl.cli.run import run_sim_jobs
 from sim_ctrl.cli.rungame import run_game as run_game_command
+from sim_ctrl.cli.view import view as view_command
 from sim_ctrl.cli.watch import watch as watch_command
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import summary_lines, validate_report
@@ -178,6 +181,10 @@ app.command("print-results")(print_results)
 app.command("print-job-info")(print_job_info)
 app.command("cancel-jobs")(cancel_jobs)
 app.command("requeue-jobs")(requeue_jobs)
+app.command("plot-results")(plot_results)
+app.command("get-delivery-times")(get_delivery_times)
+app.command("get-logs")(get_logs)
+app.command("view")(view_command)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,6 +21,7 @@ import json
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
 import typer
@@ -99,6 +100,7 @@ def _dump(doc: Any) -> None:
         "print-results --tournament Cup",
         "print-results -t Cup --individual-games --format json",
         "print-results -t Cup --requeue-invalid greedy",
+        "print-results -t Cup --html site/  # then open site/index.html",
     ],
 )
 def print_results(
@@ -146,6 +148,15 @@ def print_results(
     bootstrap: Annotated[
         int, typer.Option("--bootstrap", min=0, help="Resamples behind the rating intervals.")
     ] = RATING_BOOTSTRAP_SAMPLES,
+    html: Annotated[
+        Path | None,
+        typer.Option(
+            "--html",
+            help="Also write a report site into this folder: standings, ratings, plots "
+            "and a replay per game (index.html).",
+            show_default=False,
+        ),
+    ] = None,
     output: FormatOption = OutputFormat.TABLE,
     db: DbOption = None,
     team: Annotated[
@@ -166,6 +177,10 @@ def print_results(
         except ValueError as error:
             _usage_error(command, str(error))
     rated = rate(from_rows(results.games), team or None, samples=bootstrap) if ratings else None
+    if html is not None:
+        from sim_ctrl.cli.view import write_tournament_site
+
+        write_tournament_site(command, db, html, results, rated)
     if output is OutputFormat.JSON:
         doc = results.to_dict()
         if rated is not None:

@@ -1,0 +1,209 @@
+"""The replay page in headless Chromium (Debian's `chromium`, driven by playwright's
+Python API with executable_path: playwright's own browser download does not work
+offline; scripts/test installs chromium when it is missing).
+
+One real 900 s game (greedy vs pddl) is rendered once; the tests check what the
+page shows against the report: 12 machines and 6 robots, the robots' positions
+and the score at chosen game times (the page mirrors its state in data
+attributes), that the slider, play/pause and next-point work, that nothing is
+logged to the console as an error, and that a screenshot is not blank.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import math
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sim_ctrl.agents import make_agent
+from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.viewer.replay import replay_html
+
+CHROMIUM = shutil.which("chromium")
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+if CHROMIUM is None:
+    if os.environ.get("CI"):
+        pytest.fail("no chromium on this CI machine: scripts/test installs it", pytrace=False)
+    pytest.skip("no chromium (scripts/test installs it with apt)", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def report() -> dict[str, Any]:
+    greedy = TeamSetup("greedy", make_agent("greedy"), agent_name="greedy")
+    pddl = TeamSetup("pddl", make_agent("pddl"), agent_name="pddl")
+    return Game(7, greedy, pddl).play()
+
+
+@pytest.fixture(scope="module")
+def page_file(report: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("viewer") / "game.html"
+    path.write_text(replay_html(report), encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser: Any, page_file: Path) -> Iterator[Any]:
+    page = browser.new_page(viewport={"width": 1400, "height": 850})
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on(
+        "request",
+        lambda r: (
+            errors.append(f"network: {r.url}") if not r.url.startswith(("file:", "data:")) else None
+        ),
+    )
+    page.goto(page_file.as_uri())
+    page.wait_for_selector("#app[data-ready=true]", timeout=10_000)
+    page.errors = errors
+    yield page
+    assert errors == [], errors
+    page.close()
+
+
+# ---- what the page should show, computed from the report independently --------------
+def expected_position(
+    report: dict[str, Any], robot: dict[str, Any], t: float
+) -> tuple[float, float]:
+    nodes = {n["name"]: (n["x"], n["y"]) for n in report["navgraph"]["nodes"]}
+    drives = [e for e in report["events"] if e["type"] == "drive" and e["robot"] == robot["name"]]
+    started = [d for d in drives if d["t"] <= t]
+    if not started:
+        start = nodes.get(f"{robot['name'][0]}-ins-{robot['number']}")
+        return start if start else nodes[drives[0]["path"][0]]
+    drive = started[-1]
+    points = [nodes[p] for p in drive["path"]]
+    if t >= drive["t"] + drive["duration"] or len(points) == 1:
+        return points[-1]
+    lengths = [math.dist(a, b) for a, b in itertools.pairwise(points)]
+    along = sum(lengths) * (t - drive["t"]) / drive["duration"]
+    for (a, b), length in zip(itertools.pairwise(points), lengths, strict=True):
+        if along <= length:
+            f = along / length if length else 1.0
+            return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]))
+        along -= length
+    return points[-1]
+
+
+def expected_score(report: dict[str, Any], t: float) -> tuple[int, int]:
+    cyan = sum(p["points"] for p in report["points"] if p["team"] == "CYAN" and p["game-time"] <= t)
+    magenta = sum(
+        p["points"] for p in report["points"] if p["team"] == "MAGENTA" and p["game-time"] <= t
+    )
+    return cyan, magenta
+
+
+def seek(page: Any, t: float) -> None:
+    page.eval_on_selector(
+        "#slider", "(el, t) => { el.value = String(t); el.dispatchEvent(new Event('input')); }", t
+    )
+
+
+def shown_time(page: Any) -> float:
+    return float(page.get_attribute("#app", "data-game-time"))
+
+
+# ---- the tests -------------------------------------------------------------------------
+def test_the_page_shows_12_machines_6_robots_and_every_order(
+    page: Any, report: dict[str, Any]
+) -> None:
+    assert page.locator(".machine").count() == 12
+    assert page.locator(".robot").count() == 6
+    assert page.locator("#orders tr.order").count() == len(report["orders"])
+    assert page.text_content("#team-cyan") == "greedy"
+    names = sorted(page.eval_on_selector_all(".machine", "els => els.map(e => e.dataset.machine)"))
+    assert names == sorted(m["name"] for m in report["machines"])
+
+
+@pytest.mark.parametrize("t", [0.0, 95.5, 300.0, 612.25, 899.0])
+def test_robots_and_score_at_a_game_time_are_the_reports(
+    page: Any, report: dict[str, Any], t: float
+) -> None:
+    seek(page, t)
+    assert shown_time(page) == pytest.approx(t, abs=0.051)  # the slider's step is 0.1 s
+    t = shown_time(page)
+    for robot in report["robots"]:
+        handle = page.locator(f'.robot[data-robot="{robot["name"]}"]')
+        x, y = float(handle.get_attribute("data-x")), float(handle.get_attribute("data-y"))
+        ex, ey = expected_position(report, robot, t)
+        assert (x, y) == (pytest.approx(ex, abs=2e-3), pytest.approx(ey, abs=2e-3)), robot["name"]
+    cyan, magenta = expected_score(report, t)
+    assert int(page.get_attribute("#score-cyan", "data-score")) == cyan
+    assert int(page.get_attribute("#score-magenta", "data-score")) == magenta
+    assert page.text_content("#score-cyan") == str(cyan)
+
+
+def test_the_end_shows_the_final_score_and_machine_states(
+    page: Any, report: dict[str, Any]
+) -> None:
+    seek(page, report["game-time-end"])
+    assert int(page.get_attribute("#score-cyan", "data-score")) == report["total-points"][0]
+    assert int(page.get_attribute("#score-magenta", "data-score")) == report["total-points"][1]
+    for machine in report["machines"]:
+        states = [
+            e["state"]
+            for e in report["events"]
+            if e["type"] == "machine_state" and e["machine"] == machine["name"]
+        ]
+        shown = page.get_attribute(f'.machine[data-machine="{machine["name"]}"]', "data-state")
+        assert shown == (states[-1] if states else "IDLE"), machine["name"]
+
+
+def test_play_moves_the_clock_and_pause_stops_it(page: Any) -> None:
+    seek(page, 100.0)
+    page.select_option("#speed", "100")
+    page.click("#play")
+    page.wait_for_function("Number(document.getElementById('app').dataset.gameTime) > 110")
+    page.click("#play")
+    assert page.get_attribute("#app", "data-playing") == "false"
+    paused = shown_time(page)
+    page.wait_for_timeout(300)
+    assert shown_time(page) == paused
+
+
+def test_next_point_jumps_to_the_next_entry(page: Any, report: dict[str, Any]) -> None:
+    seek(page, 200.0)
+    page.click("#next-point")
+    later = sorted(p["game-time"] for p in report["points"] if p["game-time"] > 200.0)
+    assert shown_time(page) == pytest.approx(later[0], abs=1e-3)
+    page.click("#next-point")
+    assert shown_time(page) == pytest.approx(later[1], abs=1e-3)
+    entries = page.locator("#points-log li").count()
+    assert entries == min(60, sum(p["game-time"] <= later[1] for p in report["points"]))
+
+
+def test_a_screenshot_is_not_blank(page: Any, tmp_path: Path) -> None:
+    import numpy as np
+    from matplotlib import image
+
+    seek(page, 450.0)
+    png = page.screenshot()
+    pixels = image.imread(io.BytesIO(png), format="png")[..., :3]
+    assert pixels.std() > 0.1
+    colours = np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0)
+    assert len(colours) > 50
