@@ -51,7 +51,7 @@ NODE_CORES = 8.0
 POD_START_SECONDS = 4.0
 """Namespace + pods scheduled + containers started with cached images, on a real cluster."""
 REALTIME_GAME_SECONDS = 20 * 60
-"""A game against the wall clock (the seed's 15 min + overtime + setup)."""
+"""A game against the wall clock (the rules' 15 min, docs/rules.md, + overtime + setup)."""
 NAMESPACE_DELETE_REQUESTS = 2 * 60
 """The namespace controller lists and deletes every namespaced resource type (about 60
 in a cluster with a few add-ons) for each namespace it removes."""
