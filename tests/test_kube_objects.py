@@ -168,6 +168,7 @@ def test_every_pod_is_hardened_and_keeps_its_limits(game: list[Obj]) -> None:
         kubernetes_validate.validate(hard, KUBERNETES_VERSION, strict=True)
         spec = hard["spec"]
         assert spec["automountServiceAccountToken"] is False
+        assert spec["terminationGracePeriodSeconds"] == objs.TERMINATION_GRACE_SECONDS
         assert spec["securityContext"]["runAsNonRoot"] is True
         assert spec["securityContext"]["runAsUser"] != 0
         assert spec["imagePullSecrets"] == [{"name": "registry-login"}]

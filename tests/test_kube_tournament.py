@@ -164,3 +164,29 @@ def test_a_runner_killed_mid_game_leaves_its_namespace_to_be_swept(
     assert done is not None and done.status is JobState.COMPLETED and done.tries == 2
     assert list(store.reports("T")) == [job.name]
     store.close()
+
+
+def test_the_e2e_script_plays_its_tournament_on_the_cluster_kubeconfig_names(
+    tmp_path: Path,
+) -> None:
+    script = Path(__file__).resolve().parent.parent / "scripts" / "k8s-e2e"
+    with FakeKube(tmp_path) as kube:
+        env = {
+            **{k: v for k, v in os.environ.items() if not k.startswith("SIM_CTRL_")},
+            "KUBECONFIG": str(kube.kubeconfig),
+            "HOME": str(tmp_path),  # kubectl's cache
+            "TMPDIR": str(tmp_path),
+        }
+        done = subprocess.run(
+            [str(script)],
+            env=env,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            timeout=4 * WAIT,
+        )
+        created = [o for o in kube.cluster.created if o["kind"] == "Namespace"]
+    assert done.returncode == 0, done.stdout
+    assert "k8s-e2e: passed" in done.stdout
+    assert "greedy" in done.stdout and "idle" in done.stdout  # the standings
+    assert len(created) == 2  # one namespace per game

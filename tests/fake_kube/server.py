@@ -410,6 +410,10 @@ class _Handler(BaseHTTPRequestHandler):
         raw = self.rfile.read(length) if length else b""
         verb, resource, namespace, name, sub = "?", "?", "", "", ""
         try:
+            if method == "GET" and url.path.rstrip("/") in _DISCOVERY:
+                self._record("get", "discovery", "", 200)
+                self._send_json(200, _DISCOVERY[url.path.rstrip("/")])
+                return
             resource, namespace, name, sub = _route(url.path)
             watching = query.get("watch") in ("true", "1")
             verb = _verb(method, bool(name), watching, sub)
@@ -586,6 +590,62 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Length", str(len(data)))
         self.end_headers()
         self.wfile.write(data)
+
+
+def _resource_list(group_version: str, resources: set[str]) -> Obj:
+    entries = []
+    for resource in sorted(resources):
+        kind = KINDS[resource][1]
+        entries.append(
+            {
+                "name": resource,
+                "singularName": kind.lower(),
+                "namespaced": resource != "namespaces",
+                "kind": kind,
+                "verbs": ["create", "delete", "get", "list", "watch"],
+            }
+        )
+        if resource == "pods":
+            for sub in ("log", "status"):
+                entries.append(
+                    {
+                        "name": f"pods/{sub}",
+                        "singularName": "",
+                        "namespaced": True,
+                        "kind": "Pod",
+                        "verbs": ["get"],
+                    }
+                )
+    return {"kind": "APIResourceList", "groupVersion": group_version, "resources": entries}
+
+
+_DISCOVERY: dict[str, Obj] = {
+    "/version": {
+        "major": "1",
+        "minor": "37",
+        "gitVersion": "v1.37.0-fake",
+        "platform": "linux/amd64",
+    },
+    "/api": {
+        "kind": "APIVersions",
+        "versions": ["v1"],
+        "serverAddressByClientCIDRs": [{"clientCIDR": "0.0.0.0/0", "serverAddress": "127.0.0.1"}],
+    },
+    "/apis": {
+        "kind": "APIGroupList",
+        "apiVersion": "v1",
+        "groups": [
+            {
+                "name": "networking.k8s.io",
+                "versions": [{"groupVersion": "networking.k8s.io/v1", "version": "v1"}],
+                "preferredVersion": {"groupVersion": "networking.k8s.io/v1", "version": "v1"},
+            }
+        ],
+    },
+    "/api/v1": _resource_list("v1", CORE),
+    "/apis/networking.k8s.io/v1": _resource_list("networking.k8s.io/v1", NETWORKING),
+}
+"""What kubectl asks before anything else (so scripts can use it against the fake)."""
 
 
 def _route(path: str) -> tuple[str, str, str, str]:

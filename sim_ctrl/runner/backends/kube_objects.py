@@ -7,7 +7,8 @@ the API:
 - `game_namespace_object`: the game's Namespace, labelled with job,
   tournament, claim token and runner (`LABEL_*`; the exact values also as
   annotations, since label values are restricted);
-- `harden_pod`: every pod gets `automountServiceAccountToken: false`, runs as
+- `harden_pod`: every pod gets `automountServiceAccountToken: false`, 5 s to
+  stop when the game is over (not 30), runs as
   a non-root user with a read-only root filesystem (plus an emptyDir on
   /tmp), no privilege escalation, all capabilities dropped and the
   runtime's seccomp profile; image pull secrets are attached when configured;
@@ -59,6 +60,10 @@ TMP_VOLUME = "tmp"
 TMP_SIZE_LIMIT = "64Mi"
 """The writable /tmp of each container (the root filesystem is read-only)."""
 DNS_PORT = 53
+TERMINATION_GRACE_SECONDS = 5
+"""Seconds a game's pod gets to stop when its namespace is deleted (Kubernetes' default
+is 30): its cores are free sooner, and namespace deletion is what limits the game rate
+of a large tournament (docs/kubernetes.md)."""
 
 IMAGE_FAILURES = frozenset(
     {
@@ -140,6 +145,7 @@ def harden_pod(pod: Manifest, pull_secrets: list[str]) -> Manifest:
     spec = pod.setdefault("spec", {})
     spec["automountServiceAccountToken"] = False
     spec.setdefault("enableServiceLinks", False)
+    spec.setdefault("terminationGracePeriodSeconds", TERMINATION_GRACE_SECONDS)
     pod_security = spec.setdefault("securityContext", {})
     pod_security.update({"runAsNonRoot": True, "seccompProfile": {"type": "RuntimeDefault"}})
     pod_security.setdefault("runAsUser", NON_ROOT_UID)
