@@ -160,7 +160,6 @@ def test_the_live_relay_follows_a_refbox_and_serves_the_replay() -> None:
             page = get(base + "/").decode()
             assert 'data-mode="live"' in page and embedded(page)["teams"] == ["A", ""]
             box.agent("greedy", CYAN)
-            relay.start = True
             relay._connection.call("start_game")  # type: ignore[union-attr]
             runner_thread = threading.Thread(target=relay.run, daemon=True)
             runner_thread.start()

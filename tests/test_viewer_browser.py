@@ -207,3 +207,45 @@ def test_a_screenshot_is_not_blank(page: Any, tmp_path: Path) -> None:
     assert pixels.std() > 0.1
     colours = np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0)
     assert len(colours) > 50
+
+
+def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) -> None:
+    import threading
+
+    from refbox_helpers import CONTROL_KEY, CYAN, SHORT_GAME, running_refbox
+
+    from sim_ctrl.viewer.live import LiveRelay, make_server
+
+    with running_refbox(team_magenta="", rules=SHORT_GAME, start="manual") as box:
+        relay = LiveRelay("127.0.0.1", box.port, CONTROL_KEY)
+        relay.connect(10.0)
+        server = make_server(relay, 0)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        page = browser.new_page(viewport={"width": 1200, "height": 800})
+        errors: list[str] = []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        try:
+            page.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+            page.wait_for_selector("#app[data-ready=true]")
+            assert page.get_attribute("#app", "data-mode") == "live"
+            page.wait_for_function("document.getElementById('live-status').textContent !== ''")
+            assert page.text_content("#team-cyan") == "A"
+            box.agent("greedy", CYAN)
+            relay._connection.call("start_game")  # type: ignore[union-attr]
+            threading.Thread(target=relay.run, daemon=True).start()
+            assert relay.done.wait(30.0), "the game did not end"
+            page.wait_for_url("**/replay", timeout=10_000)
+            page.wait_for_selector("#app[data-ready=true]")
+            assert page.get_attribute("#app", "data-mode") == "replay"
+            report = relay.report
+            assert report is not None
+            seek(page, report["game-time-end"])
+            assert int(page.get_attribute("#score-cyan", "data-score")) == report["total-points"][0]
+            assert page.locator(".machine").count() == 12
+            assert errors == [], errors
+        finally:
+            page.close()
+            server.shutdown()
+            server.server_close()
+            relay.close()

@@ -36,7 +36,7 @@ def skeleton_report(teams: dict[str, str]) -> dict[str, Any]:
     """A report with no game yet: the live page's starting point."""
     return {
         "teams": [teams.get("CYAN", ""), teams.get("MAGENTA", "")],
-        "seed": "?",
+        "seed": None,
         "game-time-end": 900.0,
         "navgraph": {"nodes": [], "edges": []},
         "machines": [],
@@ -130,6 +130,8 @@ def make_server(relay: LiveRelay, port: int, host: str = "127.0.0.1") -> Threadi
                 self._send(200, "application/json", body)
             elif url.path == "/replay" and relay.report is not None:
                 self._send(200, "text/html; charset=utf-8", replay_html(relay.report).encode())
+            elif url.path == "/favicon.ico":
+                self._send(204, "image/x-icon", b"")
             else:
                 self._send(404, "text/plain", b"not found\n")
 

@@ -226,7 +226,8 @@
       el("path", { d: d, class: "score-line", stroke: TEAM_COLOURS[team] }, svg);
     }
     for (const p of model.points) {
-      el("circle", { cx: x(p.t), cy: y(p.team === "CYAN" ? p.cyan : p.magenta), r: 2.5, fill: TEAM_COLOURS[p.team], class: "point-mark" }, svg);
+      const py = y(p.team === "CYAN" ? p.cyan : p.magenta);
+      el("line", { x1: x(p.t), x2: x(p.t), y1: py - 4, y2: py + 4, stroke: TEAM_COLOURS[p.team], class: "point-mark" }, svg);
     }
     model.cursor = el("line", { x1: 0, x2: 0, y1: 0, y2: H, class: "cursor" }, svg);
     model.timelineX = x;
@@ -241,7 +242,7 @@
     const teams = report.teams;
     document.getElementById("team-cyan").textContent = teams[0] || "—";
     document.getElementById("team-magenta").textContent = teams[1] || "—";
-    document.getElementById("seed").textContent = "seed " + report.seed;
+    document.getElementById("seed").textContent = typeof report.seed === "number" ? "seed " + report.seed : "";
     drawField(model, document.getElementById("field-svg"));
     buildOrders(model, document.getElementById("orders"));
     drawTimeline(model, document.getElementById("timeline"));
