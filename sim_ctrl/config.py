@@ -86,6 +86,7 @@ ENV_KUBE_CONTEXT = "SIM_CTRL_KUBE_CONTEXT"
 """The kubeconfig context run-sim-jobs uses (`--kube-context`); the file is KUBECONFIG's."""
 ENV_IMAGE_PULL_SECRETS = "SIM_CTRL_IMAGE_PULL_SECRETS"
 """Comma-separated Secrets of the runner's namespace copied into every game namespace."""
+ENV_KUBE_UNSCHEDULABLE_SECONDS = "SIM_CTRL_KUBE_UNSCHEDULABLE_SECONDS"
 KUBE_UNSCHEDULABLE_SECONDS = 120.0
 """Wall seconds a game pod may stay Unschedulable before the try fails (a cluster
 autoscaler needs a minute or two to add a node)."""

@@ -38,6 +38,7 @@ from sim_ctrl.cli.options import (
 from sim_ctrl.config import (
     ENV_IMAGE_PULL_SECRETS,
     ENV_KUBE_CONTEXT,
+    ENV_KUBE_UNSCHEDULABLE_SECONDS,
     ENV_LOGS,
     ENV_PARALLEL,
     ENV_RETAIN_LOGS,
@@ -46,6 +47,7 @@ from sim_ctrl.config import (
     ENV_WORKER,
     GAME_TIMEOUT_SECONDS,
     HEARTBEAT_SECONDS,
+    KUBE_UNSCHEDULABLE_SECONDS,
     LEASE_SECONDS,
     RETRY_BACKOFF_SECONDS,
     default_logs_dir,
@@ -74,6 +76,7 @@ def make_backend_factory(
     *,
     kube_context: str | None = None,
     image_pull_secrets: tuple[str, ...] = (),
+    unschedulable_seconds: float = KUBE_UNSCHEDULABLE_SECONDS,
 ) -> BackendFactory:
     """A factory of the named backend.
 
@@ -94,6 +97,7 @@ def make_backend_factory(
             context=kube_context or os.environ.get(ENV_KUBE_CONTEXT) or None,
             pull_secrets=image_pull_secrets
             or tuple(os.environ.get(ENV_IMAGE_PULL_SECRETS, "").replace(",", " ").split()),
+            unschedulable_seconds=unschedulable_seconds,
         )
 
         def kube() -> Backend:
@@ -221,6 +225,15 @@ def run_sim_jobs(
             show_default=False,
         ),
     ] = None,
+    unschedulable_seconds: Annotated[
+        float,
+        typer.Option(
+            envvar=ENV_KUBE_UNSCHEDULABLE_SECONDS,
+            min=0.0,
+            help="--backend kubernetes: wall seconds a game pod may stay Unschedulable "
+            "before the try fails (and the job is retried).",
+        ),
+    ] = KUBE_UNSCHEDULABLE_SECONDS,
     progress: Annotated[bool, typer.Option(help="Show the progress line on stderr.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
     output: FormatOption = OutputFormat.TABLE,
@@ -238,6 +251,7 @@ def run_sim_jobs(
         logs_dir,
         kube_context=kube_context,
         image_pull_secrets=tuple(image_pull_secret or ()),
+        unschedulable_seconds=unschedulable_seconds,
     )
     try:
         options = RunOptions(
