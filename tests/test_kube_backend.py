@@ -265,3 +265,42 @@ def test_cleanup_deletes_the_namespaces_of_claims_that_are_not_live(kube: FakeKu
     assert removed == ["namespace sim-b-1 (job T:sim-b-1, claim c2)"]
     wait_gone(kube, "sim-b-1")
     assert sorted(kube.namespaces()) == ["sim-a-1", "sim-c-1"]
+
+
+def test_image_pull_secrets_are_copied_into_the_game_and_named_by_every_pod(
+    tmp_path: Path, db: str, store: JobStore, templates: Path
+) -> None:
+    with FakeKube(tmp_path, pull_secrets=("regcred",)) as kube:
+        kube.cluster.create("namespaces", "", {"metadata": {"name": "sim-ctrl"}})
+        kube.cluster.create(
+            "secrets",
+            "sim-ctrl",
+            {
+                "metadata": {"name": "regcred", "namespace": "sim-ctrl"},
+                "type": "kubernetes.io/dockerconfigjson",
+                "data": {".dockerconfigjson": "e30="},
+            },
+        )
+        one_game(store, templates)
+        summary = play(db, templates, kube)
+        created = list(kube.cluster.created)
+    assert summary.completed == 1, summary.outcomes
+    copies = [o for o in created if o["kind"] == "Secret" and o["metadata"]["name"] == "regcred"]
+    assert [c["metadata"]["namespace"] for c in copies] == [
+        "sim-ctrl",
+        game_namespace("T:000001:greedy-vs-idle", 1),
+    ]
+    assert copies[1]["data"] == {".dockerconfigjson": "e30="}
+    pods = [o for o in created if o["kind"] == "Pod"]
+    assert pods and all(p["spec"]["imagePullSecrets"] == [{"name": "regcred"}] for p in pods)
+
+
+def test_a_missing_image_pull_secret_says_what_to_create(
+    tmp_path: Path, db: str, store: JobStore, templates: Path
+) -> None:
+    with FakeKube(tmp_path, pull_secrets=("regcred",)) as kube:
+        one_game(store, templates)
+        summary = play(db, templates, kube, run_at_most=1)
+    reason = summary.outcomes[0].reason
+    assert "image pull secret regcred is not in namespace sim-ctrl" in reason
+    assert "kubectl create secret docker-registry" in reason

@@ -250,6 +250,7 @@ class FakeCluster:
         obj = copy.deepcopy(body)
         obj.setdefault("apiVersion", api_version)
         obj.setdefault("kind", kind)
+        as_sent = copy.deepcopy(obj)
         metadata = obj.setdefault("metadata", {})
         name = metadata.get("name")
         if not name:
@@ -283,7 +284,7 @@ class FakeCluster:
             elif resource == "pods":
                 obj["status"] = {"phase": "Pending", "conditions": [], "qosClass": "Burstable"}
             self.objects[key] = obj
-            self.created.append(copy.deepcopy(body))
+            self.created.append(as_sent)
             self._bump("ADDED", resource, key[1], obj)
             created = copy.deepcopy(obj)
         if resource == "pods":
