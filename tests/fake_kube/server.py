@@ -382,6 +382,9 @@ class FakeCluster:
 # ---- HTTP ------------------------------------------------------------------------
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
+    disable_nagle_algorithm = True
+    """As Go's servers: headers and body are two writes, and Nagle's algorithm would hold
+    the body back until the client's delayed ACK (40 ms a request)."""
     server: _Server
 
     def log_message(self, format: str, *args: Any) -> None:  # quiet
