@@ -27,7 +27,11 @@ from sim_ctrl.jobs.model import JobParams, TemplateParameter
 from sim_ctrl.jobs.render import TemplateRenderer, label_value
 from sim_ctrl.refbox.settings import RefboxSettings
 
-REFERENCE_TEAMS = ["greedy", "idle", "pddl"]
+REFERENCE_TEAMS = ["greedy", "idle", "pddl", "pddl1"]
+ROBOTS = {"pddl1": 1}
+"""Robots of a reference team other than 3 (pddl1: a single-robot planner team)."""
+AGENT_OF = {"pddl1": "pddl"}
+"""The rcll-agent agent of a reference team whose name is not an agent's."""
 PAIRINGS = list(itertools.product(REFERENCE_TEAMS, [*REFERENCE_TEAMS, "none"]))
 NAMESPACE = "sim-t-000001-1"
 SEED = 4242
@@ -157,10 +161,10 @@ def test_sim_pod_service_and_config(
     single = magenta == "none"
     assert env["RCLL_REFBOX_TEAM_CYAN"] == cyan
     assert env["RCLL_REFBOX_KEY_CYAN"] == fragment_key(cyan)
-    assert env["RCLL_REFBOX_ROBOTS_CYAN"] == "3"
+    assert env["RCLL_REFBOX_ROBOTS_CYAN"] == str(ROBOTS.get(cyan, 3))
     assert env["RCLL_REFBOX_TEAM_MAGENTA"] == ("" if single else magenta)
     assert env["RCLL_REFBOX_KEY_MAGENTA"] == ("randomkey" if single else fragment_key(magenta))
-    assert env["RCLL_REFBOX_ROBOTS_MAGENTA"] == ("0" if single else "3")
+    assert env["RCLL_REFBOX_ROBOTS_MAGENTA"] == ("0" if single else str(ROBOTS.get(magenta, 3)))
     assert env["RCLL_REFBOX_SEED"] == str(SEED)
     assert env["RCLL_REFBOX_START"] == "manual"
     assert env["RCLL_REFBOX_PORT"] == str(REFBOX_PORT)
@@ -169,10 +173,10 @@ def test_sim_pod_service_and_config(
     assert (settings.team_cyan, settings.key_cyan, settings.robots_cyan) == (
         cyan,
         fragment_key(cyan),
-        3,
+        ROBOTS.get(cyan, 3),
     )
     assert settings.team_magenta == ("" if single else magenta)
-    assert settings.robots_magenta == (0 if single else 3)
+    assert settings.robots_magenta == (0 if single else ROBOTS.get(magenta, 3))
     assert (settings.seed, settings.start, settings.time_mode) == (SEED, "manual", "lockstep")
     assert (settings.host, settings.port) == ("0.0.0.0", REFBOX_PORT)
     assert settings.control_key == CONTROL_KEY
@@ -263,7 +267,8 @@ def test_agent_pods_for_each_colour(
         assert pod["metadata"]["labels"]["sim-ctrl/team-color"] == color.lower()
         agent = container(pod, "agent")
         assert agent["command"] == ["rcll-agent"]
-        assert agent["args"] == [team, "--team", team, "--color", color, "--key", f"key-{team}"]
+        agent_name = AGENT_OF.get(team, team)
+        assert agent["args"] == [agent_name, "--team", team, "--color", color, "--key", f"key-{team}"]
         env = resolved_env(agent, objects)
         assert env == {"RCLL_REFBOX_HOST": "refbox", "RCLL_REFBOX_PORT": str(REFBOX_PORT)}
         # rcll-agent accepts these arguments and environment as they are.
@@ -271,7 +276,7 @@ def test_agent_pods_for_each_colour(
             monkeypatch.setenv(name, value)
         parsed = parse_cli(agent_command, agent["args"])
         assert (parsed["name"], parsed["team"], parsed["color"], parsed["key"]) == (
-            team,
+            agent_name,
             team,
             color,
             f"key-{team}",
@@ -388,8 +393,8 @@ def test_unknown_team_lists_the_known_teams(shipped: TemplateRenderer) -> None:
         shipped.render_parameters("T", "Carologistics", "idle")
     message = str(caught.value)
     assert "Carologistics" in message
-    assert "greedy, idle, pddl" in message
-    with pytest.raises(UnknownTeamError, match="known teams: greedy, idle, pddl"):
+    assert "greedy, idle, pddl, pddl1" in message
+    with pytest.raises(UnknownTeamError, match="known teams: greedy, idle, pddl, pddl1"):
         shipped.render_parameters("T", "greedy", "nobody")
 
 

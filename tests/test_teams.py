@@ -1,0 +1,80 @@
+"""The shipped reference teams beyond the central three, played end to end.
+
+`pddl1` is the single-robot planner team (templates/team-pddl1.j2: one
+robot, one planner pod running the pddl agent). Its game is created with
+`create_sim_job` and played by `run-sim-jobs` on the local backend, with the
+refbox, run-game and the agent as real processes over TCP; the production
+phase is shortened with a `--rule` in a copy of the shipped templates.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import typer
+from typer.testing import CliRunner
+
+from sim_ctrl.agents import make_agent
+from sim_ctrl.cli.run import run_sim_jobs
+from sim_ctrl.config import default_templates_dir
+from sim_ctrl.jobs.model import JobState
+from sim_ctrl.jobs.render import TemplateRenderer
+from sim_ctrl.jobs.tournament import create_sim_job
+from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.sim.report import validate_report
+from sim_ctrl.store.base import open_store
+
+REFBOX_COMMAND = 'command: ["rcll-refbox"]'
+
+app = typer.Typer()
+app.command()(run_sim_jobs)
+cli = CliRunner()
+
+
+def short_games(tmp_path: Path, production_time: int) -> Path:
+    """The shipped templates, with the refbox playing `production_time` seconds."""
+    folder = tmp_path / "templates"
+    shutil.copytree(default_templates_dir(), folder)
+    sim = folder / "sim-refbox.yaml.j2"
+    text = sim.read_text()
+    assert REFBOX_COMMAND in text
+    rule = f'"--rule", "production_time={production_time}"'
+    sim.write_text(text.replace(REFBOX_COMMAND, f'command: ["rcll-refbox", {rule}]'))
+    return folder
+
+
+def test_pddl_plans_for_a_single_robot() -> None:
+    report = Game(
+        1, TeamSetup("pddl1", make_agent("pddl"), robots=1), TeamSetup("idle", make_agent("idle"))
+    ).play()
+    validate_report(report)
+    assert report["agents"]["CYAN"]["status"] == "OK"
+    assert [r["name"] for r in report["robots"] if r["name"].startswith("C-")] == ["C-R1"]
+    assert report["total-points"][0] >= 100
+
+
+def test_pddl1_is_one_create_sim_job_away(tmp_path: Path) -> None:
+    db = f"sqlite:///{tmp_path / 'jobs.sqlite'}"
+    templates = short_games(tmp_path, 300)
+    store = open_store(db)
+    try:
+        job = create_sim_job(store, TemplateRenderer(templates), "Match", "pddl1", "greedy", seed=5)
+        assert job.name == "Match:000001:pddl1-vs-greedy"
+
+        result = cli.invoke(
+            app, ["--db", db, "--templates", str(templates), "--tournament", "Match"]
+        )
+
+        assert result.exit_code == 0, result.output
+        [stored] = store.list_jobs("Match")
+        assert stored.status is JobState.COMPLETED
+        report = store.reports("Match")[job.name]
+    finally:
+        store.close()
+    validate_report(report)
+    assert report["teams"] == ["pddl1", "greedy"]
+    robots = sorted(r["name"] for r in report["robots"])
+    assert robots == ["C-R1", "M-R1", "M-R2", "M-R3"]
+    assert report["agents"]["CYAN"]["status"] == "OK"
+    assert report["total-points"][0] > 0
