@@ -268,7 +268,8 @@ def test_agent_pods_for_each_colour(
         agent = container(pod, "agent")
         assert agent["command"] == ["rcll-agent"]
         agent_name = AGENT_OF.get(team, team)
-        assert agent["args"] == [agent_name, "--team", team, "--color", color, "--key", f"key-{team}"]
+        key = f"key-{team}"
+        assert agent["args"] == [agent_name, "--team", team, "--color", color, "--key", key]
         env = resolved_env(agent, objects)
         assert env == {"RCLL_REFBOX_HOST": "refbox", "RCLL_REFBOX_PORT": str(REFBOX_PORT)}
         # rcll-agent accepts these arguments and environment as they are.
