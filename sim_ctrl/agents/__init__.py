@@ -31,7 +31,18 @@ def _pddl() -> Agent:
     return PddlAgent()
 
 
-AGENTS: dict[str, AgentFactory] = {"idle": _idle, "greedy": _greedy, "pddl": _pddl}
+def _clips() -> Agent:
+    from sim_ctrl.agents.clips.team import ClipsAgent
+
+    return ClipsAgent()
+
+
+AGENTS: dict[str, AgentFactory] = {
+    "idle": _idle,
+    "greedy": _greedy,
+    "pddl": _pddl,
+    "clips": _clips,
+}
 
 
 def make_agent(name: str) -> Agent:

@@ -1,0 +1,627 @@
+"""One robot of the `clips` agent: a CLIPS engine deciding, Python executing.
+
+`ClipsRobot` drives exactly one robot (the refbox's `robot` role). It keeps
+the protocol's `World`, mirrors it into CLIPS facts (world.clp), runs the
+rules (tasks.clp, recovery.clp) whenever the robot needs a decision, and
+executes what the rules ask for (`execute`, `enter`, `dispose`, `clear`
+facts) as sequences of skills and prepares with the SDK's task runtime
+(`sim_ctrl.protocol.tasks`), answering each with a `step-result` fact.
+
+Teammates run their own `ClipsRobot` (in their own robot pods) and
+coordinate only over the refbox's team channel (`send_team_message`, see
+docs/protocol.md): `Board` keeps what they said — who holds which resource
+(an order unit, a machine), the bases on each ring station's slide, which
+cap station has a cap buffered. A claim goes to the earliest claimant (then
+the lowest robot number) once every teammate had a step to see it; the rest
+wait in line. `sim_ctrl.agents.clips.team.ClipsAgent` is what the registry
+hands out: it runs one `ClipsRobot` per robot in process, or just this one
+over the wire.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Any
+
+import clips
+
+from sim_ctrl.agents.greedy_world import Paths, Timing, order_points
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.tasks import ActionFailed, Prepare, Skill, Task, TaskAgent, WaitUntil
+from sim_ctrl.protocol.world import World
+
+log = logging.getLogger(__name__)
+
+TEAM_SEND = "send_team_message"
+"""The team channel request (docs/protocol.md); teammates get a `team_message`."""
+TEAM_MESSAGE = "team_message"
+RULE_FILES = ("world.clp", "tasks.clp", "recovery.clp")
+"""Loaded in this order from the package's rules/ folder."""
+
+LOCK_TIMEOUT = 150.0
+"""Game seconds a robot waits in line for a machine before its step fails."""
+PROCESS_TIMEOUT = 150.0
+"""Game seconds to wait for a machine to finish with a piece."""
+ENTRY_SPACING = 6.0
+"""Seconds between the robots' drives into the field (the entry holds one robot)."""
+SHELF_SPOTS = ("LEFT", "MIDDLE", "RIGHT")
+GRAB_TRIES = 3
+"""Grabs of a piece before a step fails (a grab misses by chance)."""
+FREE_STATES = frozenset({"IDLE", "WAIT-IDLE"})
+
+
+@dataclass
+class Board:
+    """What the team channel told us, and what we told it (one robot's view)."""
+
+    me: int
+    claims: dict[str, dict[int, float]] = field(default_factory=dict)
+    """Resource -> robot number -> game time it was claimed."""
+    slide: dict[str, int] = field(default_factory=dict)
+    reserved: dict[str, dict[int, int]] = field(default_factory=dict)
+    """Ring station -> robot number -> bases it reserved on the slide."""
+    caps: dict[str, bool] = field(default_factory=dict)
+    version: int = 0
+
+    def holder(self, resource: str) -> int | None:
+        claimants = self.claims.get(resource)
+        if not claimants:
+            return None
+        return min(claimants, key=lambda robot: (claimants[robot], robot))
+
+    def claim(self, robot: int, resource: str, at: float) -> None:
+        self.claims.setdefault(resource, {}).setdefault(robot, at)
+        self.version += 1
+
+    def release(self, robot: int, resource: str) -> None:
+        claimants = self.claims.get(resource, {})
+        if claimants.pop(robot, None) is not None:
+            self.version += 1
+        if not claimants:
+            self.claims.pop(resource, None)
+
+    def available(self, rs: str) -> int:
+        """Bases on the slide that no teammate has reserved."""
+        others = sum(n for robot, n in self.reserved.get(rs, {}).items() if robot != self.me)
+        return self.slide.get(rs, 0) - others
+
+    def apply(self, sender: int, message: dict[str, Any]) -> None:
+        """Fold a teammate's team message in (unknown kinds are ignored)."""
+        kind = message.get("kind")
+        if kind == "claim":
+            self.claim(sender, str(message["resource"]), float(message["at"]))
+        elif kind == "release":
+            self.release(sender, str(message["resource"]))
+        elif kind == "slide":
+            self.slide[str(message["rs"])] = int(message["bases"])
+        elif kind == "reserve":
+            self.reserved.setdefault(str(message["rs"]), {})[sender] = int(message["bases"])
+        elif kind == "cap":
+            self.caps[str(message["cs"])] = bool(message["buffered"])
+        self.version += 1
+
+
+class ClipsRobot(TaskAgent):
+    """Drives one robot; the rules decide (see the module docstring)."""
+
+    name = "clips"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.env = clips.Environment()
+        folder = resources.files("sim_ctrl.agents.clips") / "rules"
+        for rule_file in RULE_FILES:
+            with resources.as_file(folder / rule_file) as path:
+                self.env.load(str(path))
+        self.env.reset()
+        self._facts: dict[str, Any] = {}
+        self._machine_facts: dict[str, Any] = {}
+        self._order_facts: list[Any] = []
+        self._claim_facts: list[Any] = []
+        self._seen: dict[str, Any] = {}
+        self._pending_claims: dict[str, int] = {}
+        self._step_no = 0
+        self._running: Any = None  # the (execute) fact being run
+        self.piece_at = ""
+
+    # ---- setup -------------------------------------------------------------
+    def setup(self, hello: dict[str, Any]) -> None:
+        super().setup(hello)
+        self.robot = str(hello.get("robot") or hello["robots"][0])
+        self.robot_names = [self.robot]
+        self.number = int(self.robot.rsplit("R", 1)[1])
+        self.prefix = str(hello["color"])[0]
+        config = hello.get("config", {})
+        self.timing = Timing.from_config(config)
+        self.paths = Paths(hello["navgraph"])
+        self.board = Board(self.number)
+        self.game_end = float(config.get("production_time", 900.0))
+        self.overtime = float(config.get("overtime", 300.0))
+        self.max_slide = int(config.get("max_loaded_bases", 3))
+        self.exclusive = {
+            node["name"]
+            for node in hello["navgraph"]["nodes"]
+            if {"mps", "entry"} & set(node.get("properties", {}))
+        }
+        template = self.env.find_template
+        self._facts["game"] = template("game").assert_fact(time=0.0, end=self.game_end)
+        self._facts["me"] = template("me").assert_fact(name=self.robot, number=self.number)
+        template("settings").assert_fact(**{"max-slide": self.max_slide})
+        caps = {
+            config.get("cs1_cap_color", "CAP_GREY"): f"{self.prefix}-CS1",
+            config.get("cs2_cap_color", "CAP_BLACK"): f"{self.prefix}-CS2",
+        }
+        for color, cs in caps.items():
+            template("cap-station").assert_fact(name=cs, color=color)
+            self.board.caps[cs] = False
+
+    # ---- the team channel ----------------------------------------------------
+    def _tell(self, **message: Any) -> None:
+        self._outbox.append(msg.request(TEAM_SEND, {"message": message}))
+
+    def _claim(self, resource: str) -> None:
+        now = self.now
+        self.board.claim(self.number, resource, now)
+        self._pending_claims[resource] = self._step_no
+        self._tell(kind="claim", resource=resource, at=now)
+
+    def _release(self, resource: str) -> None:
+        self._pending_claims.pop(resource, None)
+        if self.number in self.board.claims.get(resource, {}):
+            self.board.release(self.number, resource)
+            self._tell(kind="release", resource=resource)
+
+    def _holds(self, resource: str) -> bool:
+        """Whether our claim on `resource` has won (teammates had a step to object)."""
+        if self._pending_claims.get(resource, self._step_no) >= self._step_no:
+            return False
+        return self.board.holder(resource) == self.number
+
+    def _set_slide(self, rs: str, bases: int) -> None:
+        self.board.slide[rs] = max(bases, 0)
+        self._tell(kind="slide", rs=rs, bases=self.board.slide[rs])
+
+    def _reserve(self, rs: str, bases: int) -> None:
+        self.board.reserved.setdefault(rs, {})[self.number] = bases
+        self._tell(kind="reserve", rs=rs, bases=bases)
+
+    def _set_cap(self, cs: str, buffered: bool) -> None:
+        self.board.caps[cs] = buffered
+        self._tell(kind="cap", cs=cs, buffered=buffered)
+
+    # ---- Agent interface ---------------------------------------------------------
+    @property
+    def now(self) -> float:
+        assert self.world is not None
+        return self.world.time
+
+    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        world = self.world
+        assert world is not None
+        self._step_no += 1
+        for message in messages:
+            if message.get("method") == TEAM_MESSAGE:
+                params = message.get("params", {})
+                sender = str(params.get("from", ""))
+                body = params.get("message")
+                if sender.startswith(f"{self.prefix}-R") and isinstance(body, dict):
+                    try:
+                        self.board.apply(int(sender.rsplit("R", 1)[1]), body)
+                    except (KeyError, TypeError, ValueError):
+                        log.debug("%s: unreadable team message %r", self.robot, body)
+        world.update(now, messages)
+        if world.running:
+            self._observe_machines(world)
+        return super().step(now, [])
+
+    def _observe_machines(self, world: World) -> None:
+        for name, machine in world.machines.items():
+            before = self._seen.get(name)
+            if before == machine.state:
+                continue
+            self._seen[name] = machine.state
+            if machine.state == "BROKEN":
+                # A broken machine loses its pieces, its cap and its slide (rules §3.8).
+                if name in self.board.slide:
+                    self.board.slide[name] = 0
+                if name in self.board.caps:
+                    self.board.caps[name] = False
+                if self.piece_at == name:
+                    self.piece_at = ""
+
+    # ---- facts ------------------------------------------------------------------
+    def _sync_facts(self) -> None:
+        world = self.world
+        assert world is not None
+        env = self.env
+        end = self.game_end + (self.overtime if world.overtime else 0.0)
+        game = self._facts["game"]
+        self._facts["game"] = _modify(game, time=float(world.time), end=end)
+        info = world.robots.get(self.robot)
+        holding = bool(info and info.holding)
+        in_field = bool(info and info.in_field)
+        me = self._facts["me"]
+        if (me["holding"] == "TRUE") != holding or (me["in-field"] == "TRUE") != in_field or (
+            me["piece-at"] != self.piece_at
+        ):
+            self._facts["me"] = _modify(
+                me,
+                holding=clips.Symbol(str(holding).upper()),
+                **{"in-field": clips.Symbol(str(in_field).upper()), "piece-at": self.piece_at},
+            )
+        template = env.find_template
+        if world.machines is not self._seen.get("#machines"):
+            self._seen["#machines"] = world.machines
+            for name, machine in world.machines.items():
+                fact = self._machine_facts.get(name)
+                if fact is not None and fact["state"] == machine.state:
+                    continue
+                if fact is not None:
+                    fact.retract()
+                self._machine_facts[name] = template("machine").assert_fact(
+                    name=name, type=machine.type, state=machine.state
+                )
+                if machine.type == "RS" and fact is None:
+                    template("ring-station").assert_fact(
+                        name=name, colors=list(machine.ring_colors)
+                    )
+                    self.board.slide.setdefault(name, 0)
+        if world.ring_requirements and "#rings" not in self._seen:
+            self._seen["#rings"] = True
+            for color, bases in world.ring_requirements.items():
+                template("ring-cost").assert_fact(color=color, bases=int(bases))
+        if world.orders is not self._seen.get("#orders"):
+            self._seen["#orders"] = world.orders
+            for fact in self._order_facts:
+                fact.retract()
+            self._order_facts = []
+            for order in world.orders.values():
+                register = min(order.delivery_period_end, end)
+                self._order_facts.append(
+                    template("order").assert_fact(
+                        id=order.id,
+                        complexity=order.complexity,
+                        base=order.base_color,
+                        cap=order.cap_color,
+                        rings=list(order.ring_colors),
+                        begin=order.delivery_period_begin,
+                        end=order.delivery_period_end,
+                        gate=order.delivery_gate,
+                        points=order_points(order, register, world.ring_requirements),
+                        estimate=self._estimate(order.ring_colors),
+                    )
+                )
+                for unit in range(order.delivered(world.color) + 1, order.quantity_requested + 1):
+                    self._order_facts.append(
+                        template("order-unit").assert_fact(order=order.id, unit=unit)
+                    )
+        if self.board.version != self._seen.get("#board"):
+            self._seen["#board"] = self.board.version
+            for fact in self._claim_facts:
+                fact.retract()
+            self._claim_facts = []
+            for resource in self.board.claims:
+                holder = self.board.holder(resource)
+                if holder is not None:
+                    self._claim_facts.append(
+                        template("claim").assert_fact(resource=resource, robot=holder)
+                    )
+
+    def _estimate(self, rings: tuple[str, ...]) -> float:
+        """Game seconds from taking an order to its product in the DS (rough)."""
+        t = self.timing
+        leg = 8.0 * t.seconds_per_metre  # a typical drive
+        handle = t.handle + 5.0
+        base = leg + t.bs + t.transfer + handle
+        cap = 3 * (leg + handle) + t.cs + t.transfer
+        per_ring = 2 * (leg + handle) + t.rs + t.transfer
+        feed = leg * 2 + t.bs + 2 * handle
+        assert self.world is not None
+        bases = sum(int(self.world.ring_requirements.get(c, 0)) for c in rings)
+        total = base + cap + (leg + handle + t.cs + t.transfer) + leg + handle
+        total += per_ring * len(rings) + feed * bases
+        if rings:
+            total -= cap * 0.5  # the cap is buffered while the last ring is mounted
+        return total
+
+    def _run_rules(self) -> None:
+        self._sync_facts()
+        for resource, sent in list(self._pending_claims.items()):
+            if sent >= self._step_no or not resource.startswith("order-"):
+                continue
+            del self._pending_claims[resource]
+            won = self.board.holder(resource) == self.number
+            self.env.find_template("granted" if won else "lost").assert_fact(resource=resource)
+            if not won:
+                self._release(resource)
+        self.env.run()
+        for fact in list(self.env.facts()):
+            if fact.template.name == "outbox":
+                resource = str(fact["resource"])
+                if fact["kind"] == "claim":
+                    self._claim(resource)
+                else:
+                    self._release(resource)
+                fact.retract()
+
+    # ---- choosing what to do ------------------------------------------------------
+    def next_task(self, robot: str) -> Task | None:
+        world = self.world
+        assert world is not None
+        self._run_rules()
+        if any(resource.startswith("order-") for resource in self._pending_claims):
+            return None  # wait a step for the teammates to object
+        active = False
+        for fact in self.env.facts():
+            name = fact.template.name
+            if name == "task" and str(fact["state"]) in ("CLAIMING", "ACTIVE"):
+                active = True
+            if name in ("execute", "enter", "dispose", "clear"):
+                self._running = fact
+                return self._execute(fact)
+        if not active:
+            for resource in list(self.board.claims):
+                if not resource.startswith("order-") and self.board.holder(resource) == self.number:
+                    self._release(resource)
+                elif self.number in self.board.claims.get(resource, {}) and (
+                    not resource.startswith("order-")
+                ):
+                    self._release(resource)
+        info = world.robots.get(robot)
+        if info is not None and info.in_field and info.location in self.exclusive:
+            return self._step_aside(info.location)
+        return None
+
+    def task_failed(self, robot: str, error: BaseException) -> None:
+        self._finish(False, str(error))
+
+    def _finish(self, ok: bool, reason: str = "") -> None:
+        fact, self._running = self._running, None
+        if fact is None:
+            return
+        name = fact.template.name
+        if name == "execute":
+            self.env.find_template("step-result").assert_fact(
+                task=fact["task"],
+                seq=fact["seq"],
+                ok=clips.Symbol("TRUE" if ok else "FALSE"),
+                reason=self._explain(reason),
+            )
+        if not ok:
+            log.debug("%s %.0f: %s failed: %s", self.robot, self.now, fact, reason)
+        fact.retract()
+
+    def _explain(self, reason: str) -> str:
+        """The failure as the rules read it: a side taken by the other team says so."""
+        marker = "is occupied by "
+        if marker in reason:
+            other = reason.split(marker, 1)[1].split()[0]
+            if not other.startswith(f"{self.prefix}-"):
+                return f"{reason} (the other team)"
+        return reason
+
+    def _execute(self, fact: Any) -> Task:
+        name = fact.template.name
+        if name == "enter":
+            yield from self._enter()
+        elif name == "dispose":
+            yield from self._dispose()
+        elif name == "clear":
+            yield from self._clear(str(fact["machine"]))
+        else:
+            action = str(fact["action"])
+            machine = str(fact["machine"])
+            param = fact["param"]
+            count = int(fact["count"])
+            runner = getattr(self, "_do_" + action.replace("-", "_"))
+            yield from runner(machine, param, count)
+        self._finish(True)
+
+    # ---- small tasks ---------------------------------------------------------------
+    def _goto(self, place: str) -> Skill:
+        return Skill(self.robot, f'ppgoto{{place="{place}"}}')
+
+    def _state(self, machine: str) -> str:
+        assert self.world is not None
+        return self.world.machine_state(machine)
+
+    def _step_aside(self, here: str) -> Task:
+        yield self._goto(self.paths.aside(here))
+
+    def _enter(self) -> Task:
+        assert self.world is not None
+        yield Skill(
+            self.robot,
+            f'drive_into_field{{team="{self.world.color}", '
+            f"wait={ENTRY_SPACING * (self.number - 1):.1f}}}",
+        )
+
+    def _lock(self, machine: str) -> Task:
+        """Wait in line for a machine of the team (a claim on the team channel)."""
+        if not self._holds(machine):
+            if self.number not in self.board.claims.get(machine, {}):
+                self._claim(machine)
+            yield WaitUntil(
+                lambda w: self._holds(machine), timeout=LOCK_TIMEOUT, what=f"the {machine} lock"
+            )
+
+    def _grab(self, skill: str) -> Task:
+        for attempt in range(GRAB_TRIES):
+            try:
+                yield Skill(self.robot, skill)
+                return
+            except ActionFailed as failure:
+                if "missed" not in str(failure) or attempt == GRAB_TRIES - 1:
+                    raise
+
+    def _wait_output(self, machine: str) -> Task:
+        yield WaitUntil(
+            lambda w: w.machine_state(machine) in ("READY-AT-OUTPUT", "BROKEN"),
+            timeout=PROCESS_TIMEOUT,
+            what=f"{machine} to finish",
+        )
+        if self._state(machine) == "BROKEN":
+            raise ActionFailed(f"{machine} broke with our piece")
+
+    def _fetch_base(self, color: str) -> Task:
+        bs = f"{self.prefix}-BS"
+        yield from self._lock(bs)
+        try:
+            yield self._goto(f"{bs}-O")
+            yield Prepare(
+                bs,
+                {"side": "OUTPUT", "color": color},
+                accepted=frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"}),
+            )
+            yield WaitUntil(
+                lambda w: w.machine_state(bs) == "READY-AT-OUTPUT", timeout=30.0, what=bs
+            )
+            yield from self._grab(f'get_product_from{{place="{bs}", side="output"}}')
+        finally:
+            self._release(bs)
+
+    def _slide_with_room(self) -> str | None:
+        assert self.world is not None
+        here = self.world.robots[self.robot].location
+        options = [
+            (self.paths.distance(here, f"{rs}-I"), rs)
+            for rs, bases in self.board.slide.items()
+            if bases < self.max_slide and self._state(rs) not in ("BROKEN", "DOWN", "")
+        ]
+        return min(options)[1] if options else None
+
+    def _put_on_slide(self, rs: str) -> Task:
+        yield self._goto(f"{rs}-I")
+        if self.board.slide.get(rs, 0) >= self.max_slide or self._state(rs) == "BROKEN":
+            raise ActionFailed(f"the slide of {rs} cannot take a base now")
+        yield Skill(self.robot, f'bring_product_to{{place="{rs}", side="input", slide=true}}')
+        self._set_slide(rs, self.board.slide.get(rs, 0) + 1)
+
+    def _dispose(self) -> Task:
+        """A piece no task needs: onto a slide with room (+2 points), else dropped."""
+        rs = self._slide_with_room()
+        if rs is not None:
+            try:
+                yield from self._put_on_slide(rs)
+                return
+            except ActionFailed:
+                pass
+        assert self.world is not None
+        if self.world.robots[self.robot].holding:
+            yield Skill(self.robot, 'ax12gripper{command="OPEN"}')
+
+    def _clear(self, machine: str) -> Task:
+        """Take our abandoned piece off `machine` so that it can work again."""
+        self.piece_at = ""
+        if self._state(machine) in ("BROKEN", "IDLE", "DOWN"):
+            return
+        yield from self._lock(machine)
+        try:
+            yield from self._wait_output(machine)
+            yield from self._grab(f'get_product_from{{place="{machine}", side="output"}}')
+        finally:
+            self._release(machine)
+        yield from self._dispose()
+
+    # ---- the steps of a product (tasks.clp) ---------------------------------------------
+    def _do_feed(self, rs: str, _param: Any, need: int) -> Task:
+        """Bring bases onto the slide until `need` of them are ours, then reserve them."""
+        for _ in range(need + 1):
+            if self.board.available(rs) >= need:
+                break
+            if self.board.slide.get(rs, 0) >= self.max_slide:
+                raise ActionFailed(f"the slide of {rs} is full with teammates' bases")
+            yield from self._fetch_base("BASE_RED")
+            yield from self._put_on_slide(rs)
+        if self.board.available(rs) < need:
+            raise ActionFailed(f"not enough bases on the slide of {rs}")
+        self._reserve(rs, need)
+
+    def _do_buffer_cap(self, cs: str, _param: Any, _count: int) -> Task:
+        """Buffer a cap at `cs` from a shelf carrier; the CS stays ours until the mount."""
+        yield from self._lock(cs)
+        if self.board.caps.get(cs):
+            return  # a cap is buffered already (a teammate's abandoned one)
+        spots = list(SHELF_SPOTS)
+        while True:
+            spot = spots[0]
+            try:
+                yield from self._grab(f'get_product_from{{place="{cs}", shelf="{spot}"}}')
+                break
+            except ActionFailed as failure:
+                if "empty" not in str(failure) or len(spots) == 1:
+                    raise
+                spots.pop(0)
+        yield Prepare(cs, {"operation": "RETRIEVE_CAP"}, timeout=60.0)
+        yield Skill(self.robot, f'bring_product_to{{place="{cs}", side="input"}}')
+        yield from self._wait_output(cs)
+        self._set_cap(cs, True)
+        yield from self._grab(f'get_product_from{{place="{cs}", side="output"}}')
+        yield from self._dispose()
+
+    def _do_get_base(self, _machine: str, color: Any, _count: int) -> Task:
+        yield from self._fetch_base(str(color))
+
+    def _do_ring(self, rs: str, color: Any, bases: int) -> Task:
+        yield from self._lock(rs)
+        yield self._goto(f"{rs}-I")
+        yield Prepare(rs, {"ring_color": str(color)}, timeout=60.0)
+        yield Skill(self.robot, f'bring_product_to{{place="{rs}", side="input"}}')
+        self.piece_at = rs
+        if bases:
+            self._set_slide(rs, self.board.slide.get(rs, 0) - bases)
+            self._reserve(rs, max(self.board.reserved.get(rs, {}).get(self.number, 0) - bases, 0))
+
+    def _do_pickup(self, machine: str, _param: Any, _count: int) -> Task:
+        yield from self._wait_output(machine)
+        yield from self._grab(f'get_product_from{{place="{machine}", side="output"}}')
+        self.piece_at = ""
+        self._release(machine)
+
+    def _do_mount_cap(self, cs: str, _param: Any, _count: int) -> Task:
+        yield from self._lock(cs)
+        if not self.board.caps.get(cs):
+            raise ActionFailed(f"no cap buffered at {cs}")
+        yield self._goto(f"{cs}-I")
+        yield Prepare(cs, {"operation": "MOUNT_CAP"}, timeout=60.0)
+        yield Skill(self.robot, f'bring_product_to{{place="{cs}", side="input"}}')
+        self.piece_at = cs
+        self._set_cap(cs, False)
+        yield from self._wait_output(cs)
+        yield from self._grab(f'get_product_from{{place="{cs}", side="output"}}')
+        self.piece_at = ""
+        self._release(cs)
+
+    def _do_deliver(self, _machine: str, gate: Any, _count: int) -> Task:
+        ds = f"{self.prefix}-DS"
+        task = self._current_order()
+        if task is not None:
+            begin = float(task.delivery_period_begin) - self.timing.ds_min
+            if self.now < begin:
+                yield self._goto(self.paths.aside(f"{ds}-I"))
+                yield WaitUntil(lambda w: w.time >= begin, what="the delivery window")
+        yield from self._lock(ds)
+        try:
+            yield self._goto(f"{ds}-I")
+            yield Prepare(ds, {"gate": int(gate)}, timeout=60.0)
+            yield Skill(self.robot, f'bring_product_to{{place="{ds}", side="input"}}')
+        finally:
+            self._release(ds)
+
+    def _current_order(self) -> Any:
+        assert self.world is not None
+        for fact in self.env.facts():
+            if fact.template.name == "task" and str(fact["state"]) == "ACTIVE":
+                return self.world.orders.get(int(fact["order"]))
+        return None
+
+
+def _modify(fact: Any, **slots: Any) -> Any:
+    """Replace a template fact by one with some slots changed; return the new fact."""
+    values = {name: fact[name] for name in (slot.name for slot in fact.template.slots)}
+    values.update(slots)
+    template = fact.template
+    fact.retract()
+    return template.assert_fact(**values)

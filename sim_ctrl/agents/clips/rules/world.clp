@@ -1,0 +1,68 @@
+;;; world.clp - the world model of one robot of the `clips` agent.
+;;;
+;;; The Python glue (sim_ctrl/agents/clips/robot.py) asserts these facts from
+;;; the refbox's notifications (game_state, machine_info, order_info,
+;;; ring_info, robot_info) and from teammates' team messages (claims, slide
+;;; counts). Rules never assert world facts themselves; they read them in
+;;; tasks.clp and recovery.clp. Names and states are strings, as on the wire.
+
+(deftemplate game
+  (slot time (type NUMBER) (default 0.0))
+  (slot end (type NUMBER) (default 900.0)))       ; last second a delivery registers
+
+(deftemplate me
+  (slot name (type STRING))                       ; "C-R1"
+  (slot number (type INTEGER))
+  (slot in-field (type SYMBOL) (allowed-symbols FALSE TRUE) (default FALSE))
+  (slot holding (type SYMBOL) (allowed-symbols FALSE TRUE) (default FALSE))
+  (slot piece-at (type STRING) (default "")))      ; a machine holding our piece
+
+(deftemplate machine
+  (slot name (type STRING))
+  (slot type (type STRING))                       ; BS RS CS DS
+  (slot state (type STRING)))                     ; IDLE BROKEN ... DOWN
+
+(deftemplate order
+  (slot id (type INTEGER))
+  (slot complexity (type STRING))                 ; C0 .. C3
+  (slot base (type STRING))
+  (slot cap (type STRING))
+  (multislot rings (type STRING))
+  (slot begin (type NUMBER))
+  (slot end (type NUMBER))
+  (slot gate (type INTEGER))
+  (slot points (type NUMBER))                     ; what a delivery in its window pays
+  (slot estimate (type NUMBER)))                  ; seconds from taking it to the DS
+
+;;; One unit of an order still to deliver: units delivered+1 .. requested.
+(deftemplate order-unit
+  (slot order (type INTEGER))
+  (slot unit (type INTEGER)))
+
+(deftemplate ring-station
+  (slot name (type STRING))
+  (multislot colors (type STRING)))
+
+(deftemplate ring-cost
+  (slot color (type STRING))
+  (slot bases (type INTEGER)))
+
+(deftemplate cap-station
+  (slot name (type STRING))
+  (slot color (type STRING)))
+
+;;; A resource held by a robot of the team (an order unit "order-3-1", a
+;;; machine "C-CS1"): the team channel's winner of every claim, see claims in
+;;; robot.py. Our own claims are among them.
+(deftemplate claim
+  (slot resource (type STRING))
+  (slot robot (type INTEGER)))
+
+;;; A machine to stay away from until a time (the other team blocked a side).
+(deftemplate avoid
+  (slot machine (type STRING))
+  (slot until (type NUMBER)))
+
+(deftemplate settings
+  (slot start-margin (type NUMBER) (default 40.0)) ; start a product this early
+  (slot max-slide (type INTEGER) (default 3)))

@@ -1,0 +1,82 @@
+"""The `clips` agent as the registry hands it out: one CLIPS robot per robot.
+
+Over the wire each robot pod runs `rcll-agent clips --role robot --robot
+C-R1 ...`: the refbox's hello says `role: robot`, and `ClipsAgent` is a thin
+shell around that robot's `ClipsRobot`. Given the whole team (in process,
+or `--role central`), it runs one `ClipsRobot` per robot and plays the
+refbox's part between them: each hears only its own robot's skill_status
+and the answers to its own requests, and a team message one of them sends
+reaches the others with the next step, as `team_message` from that robot —
+what the refbox's team channel does (docs/protocol.md). So the in-process
+games of the tests and benchmarks play the same distributed agent.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sim_ctrl.agents.clips.robot import TEAM_MESSAGE, TEAM_SEND, ClipsRobot
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.agent import Agent
+
+SYNC_ID = "clips-team-sync"
+"""Id of the sync request that makes the game call us again at the same instant
+when a team message waits for delivery."""
+
+
+class ClipsAgent(Agent):
+    """One `ClipsRobot` per robot this connection drives."""
+
+    name = "clips"
+
+    def __init__(self) -> None:
+        self.robots: dict[str, ClipsRobot] = {}
+        self._mail: dict[str, list[dict[str, Any]]] = {}
+
+    def setup(self, hello: dict[str, Any]) -> None:
+        own = [hello["robot"]] if hello.get("role") == "robot" else list(hello["robots"])
+        for robot in own:
+            agent = ClipsRobot()
+            agent.setup({**hello, "role": "robot", "robot": robot})
+            self.robots[robot] = agent
+            self._mail[robot] = []
+
+    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if len(self.robots) == 1:
+            [agent] = self.robots.values()
+            return agent.step(now, messages)
+        inboxes = {robot: self._mail[robot] for robot in self.robots}
+        self._mail = {robot: [] for robot in self.robots}
+        for message in messages:
+            if message.get("method") is None:
+                request_id = message.get("id")
+                if request_id == SYNC_ID:
+                    continue
+                robot, _, original = str(request_id).partition(":")
+                if robot in inboxes:
+                    inboxes[robot].append({**message, "id": int(original)})
+                continue
+            if message.get("method") == msg.SKILL_STATUS:
+                robot = message.get("params", {}).get("robot")
+                if robot in inboxes:
+                    inboxes[robot].append(message)
+                continue
+            for inbox in inboxes.values():
+                inbox.append(message)
+        out: list[dict[str, Any]] = []
+        for robot, agent in self.robots.items():
+            for request in agent.step(now, inboxes[robot]):
+                if request.get("method") == TEAM_SEND:
+                    note = msg.notification(
+                        TEAM_MESSAGE, {"from": robot, "message": request["params"]["message"]}
+                    )
+                    for other in self.robots:
+                        if other != robot:
+                            self._mail[other].append(note)
+                    continue
+                if "id" in request:
+                    request = {**request, "id": f"{robot}:{request['id']}"}
+                out.append(request)
+        if any(self._mail.values()):
+            out.append(msg.request(msg.SYNC, {}, SYNC_ID))
+        return out
