@@ -246,3 +246,14 @@
   =>
   (do-for-all-facts ((?s step)) (eq ?s:task ?task) (retract ?s))
   (retract ?t))
+
+;;; ---- for the glue -----------------------------------------------------------
+;;; Everything the glue acts on after a run, in one call: claims to send, the
+;;; step or chore to run, and whether a task is under way.
+(deffunction decisions ()
+  (create$ (find-all-facts ((?f outbox)) TRUE)
+           (find-all-facts ((?f execute)) TRUE)
+           (find-all-facts ((?f enter)) TRUE)
+           (find-all-facts ((?f dispose)) TRUE)
+           (find-all-facts ((?f clear)) TRUE)
+           (find-all-facts ((?f task)) (member$ ?f:state (create$ CLAIMING ACTIVE)))))
