@@ -124,6 +124,8 @@ class ClipsRobot(TaskAgent):
         self._pending_claims: dict[str, int] = {}
         self._step_no = 0
         self._running: Any = None  # the (execute) fact being run
+        self._decided: list[Any] = []
+        self._task_active = False
         self.piece_at = ""
 
     # ---- setup -------------------------------------------------------------
@@ -237,8 +239,7 @@ class ClipsRobot(TaskAgent):
         assert world is not None
         env = self.env
         end = self.game_end + (self.overtime if world.overtime else 0.0)
-        game = self._facts["game"]
-        self._facts["game"] = _modify(game, time=float(world.time), end=end)
+        self._facts["game"].modify_slots(time=float(world.time), end=end)
         info = world.robots.get(self.robot)
         holding = bool(info and info.holding)
         in_field = bool(info and info.in_field)
@@ -246,8 +247,7 @@ class ClipsRobot(TaskAgent):
         if (me["holding"] == "TRUE") != holding or (me["in-field"] == "TRUE") != in_field or (
             me["piece-at"] != self.piece_at
         ):
-            self._facts["me"] = _modify(
-                me,
+            me.modify_slots(
                 holding=clips.Symbol(str(holding).upper()),
                 **{"in-field": clips.Symbol(str(in_field).upper()), "piece-at": self.piece_at},
             )
@@ -337,14 +337,26 @@ class ClipsRobot(TaskAgent):
             if not won:
                 self._release(resource)
         self.env.run()
-        for fact in list(self.env.facts()):
-            if fact.template.name == "outbox":
+        decided: tuple[Any, ...] = self.env.eval("(decisions)")
+        self._decided = []
+        self._task_active = False
+        for fact in decided:
+            name = fact.template.name
+            if name == "outbox":
                 resource = str(fact["resource"])
                 if fact["kind"] == "claim":
                     self._claim(resource)
                 else:
                     self._release(resource)
                 fact.retract()
+            elif name == "task":
+                self._task_active = True
+            else:
+                self._decided.append(fact)
+
+    def _find_all(self, template: str, test: str = "TRUE") -> tuple[Any, ...]:
+        found: tuple[Any, ...] = self.env.eval(f"(find-all-facts ((?f {template})) {test})")
+        return found
 
     # ---- choosing what to do ------------------------------------------------------
     def next_task(self, robot: str) -> Task | None:
@@ -353,15 +365,10 @@ class ClipsRobot(TaskAgent):
         self._run_rules()
         if any(resource.startswith("order-") for resource in self._pending_claims):
             return None  # wait a step for the teammates to object
-        active = False
-        for fact in self.env.facts():
-            name = fact.template.name
-            if name == "task" and str(fact["state"]) in ("CLAIMING", "ACTIVE"):
-                active = True
-            if name in ("execute", "enter", "dispose", "clear"):
-                self._running = fact
-                return self._execute(fact)
-        if not active:
+        if self._decided:
+            self._running = self._decided[0]
+            return self._execute(self._running)
+        if not self._task_active:
             for resource in list(self.board.claims):
                 if not resource.startswith("order-") and self.board.holder(resource) == self.number:
                     self._release(resource)
@@ -612,16 +619,6 @@ class ClipsRobot(TaskAgent):
 
     def _current_order(self) -> Any:
         assert self.world is not None
-        for fact in self.env.facts():
-            if fact.template.name == "task" and str(fact["state"]) == "ACTIVE":
-                return self.world.orders.get(int(fact["order"]))
+        for fact in self._find_all("task", "(eq ?f:state ACTIVE)"):
+            return self.world.orders.get(int(fact["order"]))
         return None
-
-
-def _modify(fact: Any, **slots: Any) -> Any:
-    """Replace a template fact by one with some slots changed; return the new fact."""
-    values = {name: fact[name] for name in (slot.name for slot in fact.template.slots)}
-    values.update(slots)
-    template = fact.template
-    fact.retract()
-    return template.assert_fact(**values)
