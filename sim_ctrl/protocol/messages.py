@@ -24,6 +24,9 @@ RING_INFO = "ring_info"
 ROBOT_INFO = "robot_info"
 SKILL_STATUS = "skill_status"
 BEACON = "beacon"
+TEAM_MESSAGE = "team_message"
+"""A teammate's message on the team channel (refbox clients only; not in NOTIFICATIONS:
+the referee has no infos of that kind)."""
 NOTIFICATIONS = (GAME_STATE, MACHINE_INFO, ORDER_INFO, RING_INFO, ROBOT_INFO, SKILL_STATUS, BEACON)
 
 # Requests from agents.
@@ -34,6 +37,12 @@ SEND_BEACON = "send_beacon"
 SEARCH_PATH = "search_path"
 GET_PAIRWISE_COSTS = "get_pairwise_costs"
 SYNC = "sync"
+SEND_TEAM_MESSAGE = "send_team_message"
+"""The team channel (refbox only): a small JSON message to the team's other clients."""
+TEAM_MESSAGE_MAX_BYTES = 1024
+"""Largest team message, as compact UTF-8 JSON (bytes)."""
+TEAM_MESSAGES_PER_SECOND = 20
+"""Team messages one client may send per game second."""
 REQUESTS = (
     PREPARE_MACHINE,
     EXEC_SKILL,

@@ -45,6 +45,7 @@ from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
 from sim_ctrl.protocol.wire import LineBuffer, WireError, decode, encode
 from sim_ctrl.refbox.guard import AcceptErrors, HelloThrottle, TokenBucket
 from sim_ctrl.refbox.settings import RefboxSettings
+from sim_ctrl.refbox.team_channel import TeamChannel, TeamChannelError
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
 
@@ -148,6 +149,7 @@ class RefboxServer:
         magenta = self._team(settings.team_magenta, settings.robots_magenta)
         self.game = Game(settings.seed, cyan, magenta, rules)
         self.clients: list[Client] = []
+        self.team_channel = TeamChannel()
         self.port = settings.port
         self._started = asyncio.Event()
         self._wake = asyncio.Event()
@@ -351,6 +353,9 @@ class RefboxServer:
                     continue
                 requests, client.deferred = client.deferred, []
                 for request in requests:
+                    if request.get("method") == msg.SEND_TEAM_MESSAGE:
+                        self._deliver_team_message(client, request)
+                        continue
                     response = self._handle_safely(team, request)
                     if response is not None:
                         client.send(response)
@@ -431,13 +436,18 @@ class RefboxServer:
 
     @staticmethod
     def _visible(client: Client, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        """A robot client hears the team's news but only its own robot's skills."""
-        if client.role != "robot":
-            return messages
+        """A robot client hears the team's news but only its own robot's skills;
+        nobody hears their own team messages."""
+        me = client.robot or "central"
         return [
             m
             for m in messages
-            if m.get("method") != msg.SKILL_STATUS or m["params"].get("robot") == client.robot
+            if not (m.get("method") == msg.TEAM_MESSAGE and m["params"].get("from") == me)
+            and (
+                client.role != "robot"
+                or m.get("method") != msg.SKILL_STATUS
+                or m["params"].get("robot") == client.robot
+            )
         ]
 
     @staticmethod
@@ -717,6 +727,9 @@ class RefboxServer:
         if method == msg.SYNC:
             self._sync(client, request_id, message.get("params"))
             return
+        if method == msg.SEND_TEAM_MESSAGE:
+            self._team_message(client, message)
+            return
         params = message.get("params")
         if (
             client.role == "robot"
@@ -740,6 +753,30 @@ class RefboxServer:
         if self.settings.time_mode == "realtime":
             self._flush(wait=False)
             self._wake.set()
+
+    def _team_message(self, client: Client, message: dict[str, Any]) -> None:
+        """The team channel (team_channel.py): checked now, delivered with the step."""
+        try:
+            self.team_channel.check(id(client), message.get("params"), self.game.now)
+        except TeamChannelError as error:
+            client.send(msg.error(message.get("id"), error.code, error.message))
+            return
+        if self.settings.time_mode == "lockstep" and self.game.phase is GamePhase.PRODUCTION:
+            client.deferred.append(message)
+            return
+        self._deliver_team_message(client, message)
+        if self.settings.time_mode == "realtime":
+            self._flush(wait=False)
+
+    def _deliver_team_message(self, client: Client, message: dict[str, Any]) -> None:
+        """To the team's news: its other clients hear it with their next step."""
+        assert client.team is not None
+        self.game.send(client.team, TeamChannel.note(client.robot or "central", message["params"]))
+        mates = [
+            c for c in self.clients if c.team is client.team and c is not client and not c.closed
+        ]
+        if message.get("id") is not None:
+            client.send(msg.result(message["id"], {"delivered": len(mates)}))
 
     def _sync(self, client: Client, request_id: Any, params: Any) -> None:
         until = params.get("until") if isinstance(params, dict) else None
