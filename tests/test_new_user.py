@@ -184,7 +184,7 @@ def test_a_team_fragment_naming_an_unknown_agent_is_refused_at_create_time(
     result = runner.invoke(create_sim_job_app, args)
     assert result.exit_code == 2
     assert "rcll-agent 'greedyy' (set in team-typo.j2)" in result.stderr
-    assert "choose one of: greedy, idle, pddl" in result.stderr
+    assert "choose one of: clips, greedy, idle, pddl" in result.stderr
 
 
 def test_a_team_that_never_connects_is_explained_in_the_job_record(

@@ -68,8 +68,10 @@ def test_too_large_or_too_many_messages_are_refused_and_not_sent() -> None:
         assert all(a["result"] == {"delivered": 1} for a in answers if "result" in a)
         cyan["C-R1"].start_autosync()
         got = cyan["C-R2"].wait_for(
-            lambda m: m.get("method") == TEAM
-            and m["params"]["message"] == {"n": msg.TEAM_MESSAGES_PER_SECOND - 1}
+            lambda m: (
+                m.get("method") == TEAM
+                and m["params"]["message"] == {"n": msg.TEAM_MESSAGES_PER_SECOND - 1}
+            )
         )
         assert got["params"]["from"] == "C-R1"
         heard = [m["message"] for m in cyan["C-R2"].notifications(TEAM)]

@@ -51,7 +51,7 @@ class TeamChannel:
             TeamChannelError: bad params, too large, or over the rate.
         """
         if not isinstance(params, dict) or "message" not in params:
-            raise TeamChannelError(msg.INVALID_PARAMS, "params must be {\"message\": <JSON value>}")
+            raise TeamChannelError(msg.INVALID_PARAMS, 'params must be {"message": <JSON value>}')
         size = len(json.dumps(params["message"], separators=(",", ":")).encode())
         if size > self.max_bytes:
             raise TeamChannelError(

@@ -244,8 +244,10 @@ class ClipsRobot(TaskAgent):
         holding = bool(info and info.holding)
         in_field = bool(info and info.in_field)
         me = self._facts["me"]
-        if (me["holding"] == "TRUE") != holding or (me["in-field"] == "TRUE") != in_field or (
-            me["piece-at"] != self.piece_at
+        if (
+            (me["holding"] == "TRUE") != holding
+            or (me["in-field"] == "TRUE") != in_field
+            or (me["piece-at"] != self.piece_at)
         ):
             me.modify_slots(
                 holding=clips.Symbol(str(holding).upper()),
@@ -369,12 +371,9 @@ class ClipsRobot(TaskAgent):
             self._running = self._decided[0]
             return self._execute(self._running)
         if not self._task_active:
+            # No task: the machines we claimed (or wait in line for) are free again.
             for resource in list(self.board.claims):
-                if not resource.startswith("order-") and self.board.holder(resource) == self.number:
-                    self._release(resource)
-                elif self.number in self.board.claims.get(resource, {}) and (
-                    not resource.startswith("order-")
-                ):
+                if not resource.startswith("order-"):
                     self._release(resource)
         info = world.robots.get(robot)
         if info is not None and info.in_field and info.location in self.exclusive:
