@@ -50,6 +50,8 @@ SHELF_SPOTS = ("LEFT", "MIDDLE", "RIGHT")
 GRAB_TRIES = 3
 """Grabs of a piece before a step fails (a grab misses by chance)."""
 FREE_STATES = frozenset({"IDLE", "WAIT-IDLE"})
+START_MARGIN = 40.0
+"""Game seconds a product is started earlier than its estimate says (waits, contention)."""
 
 
 @dataclass
@@ -127,6 +129,7 @@ class ClipsRobot(TaskAgent):
         self._decided: list[Any] = []
         self._task_active = False
         self.piece_at = ""
+        self.left_prepared = ""
 
     # ---- setup -------------------------------------------------------------
     def setup(self, hello: dict[str, Any]) -> None:
@@ -150,7 +153,9 @@ class ClipsRobot(TaskAgent):
         template = self.env.find_template
         self._facts["game"] = template("game").assert_fact(time=0.0, end=self.game_end)
         self._facts["me"] = template("me").assert_fact(name=self.robot, number=self.number)
-        template("settings").assert_fact(**{"max-slide": self.max_slide})
+        template("settings").assert_fact(
+            **{"max-slide": self.max_slide, "start-margin": START_MARGIN}
+        )
         caps = {
             config.get("cs1_cap_color", "CAP_GREY"): f"{self.prefix}-CS1",
             config.get("cs2_cap_color", "CAP_BLACK"): f"{self.prefix}-CS2",
@@ -244,14 +249,16 @@ class ClipsRobot(TaskAgent):
         holding = bool(info and info.holding)
         in_field = bool(info and info.in_field)
         me = self._facts["me"]
-        if (
-            (me["holding"] == "TRUE") != holding
-            or (me["in-field"] == "TRUE") != in_field
-            or (me["piece-at"] != self.piece_at)
-        ):
+        state = (holding, in_field, self.piece_at, self.left_prepared)
+        if state != self._seen.get("#me"):
+            self._seen["#me"] = state
             me.modify_slots(
                 holding=clips.Symbol(str(holding).upper()),
-                **{"in-field": clips.Symbol(str(in_field).upper()), "piece-at": self.piece_at},
+                **{
+                    "in-field": clips.Symbol(str(in_field).upper()),
+                    "piece-at": self.piece_at,
+                    "left-prepared": self.left_prepared,
+                },
             )
         template = env.find_template
         if world.machines is not self._seen.get("#machines"):
@@ -381,7 +388,13 @@ class ClipsRobot(TaskAgent):
         return None
 
     def task_failed(self, robot: str, error: BaseException) -> None:
-        self._finish(False, str(error))
+        fact = self._running
+        reason = str(error)
+        if fact is not None and fact.template.name == "execute" and "dropped" in reason:
+            machine = str(fact["machine"]) or f"{self.prefix}-DS"
+            if self._state(machine) == "PREPARED":
+                self.left_prepared = machine
+        self._finish(False, reason)
 
     def _finish(self, ok: bool, reason: str = "") -> None:
         fact, self._running = self._running, None
@@ -416,6 +429,8 @@ class ClipsRobot(TaskAgent):
             yield from self._dispose()
         elif name == "clear":
             yield from self._clear(str(fact["machine"]))
+        elif name == "flush":
+            yield from self._flush(str(fact["machine"]))
         else:
             action = str(fact["action"])
             machine = str(fact["machine"])
@@ -527,6 +542,25 @@ class ClipsRobot(TaskAgent):
         try:
             yield from self._wait_output(machine)
             yield from self._grab(f'get_product_from{{place="{machine}", side="output"}}')
+        finally:
+            self._release(machine)
+        yield from self._dispose()
+
+    def _flush(self, machine: str) -> Task:
+        """Feed a spare base into `machine`, which our dropped put left PREPARED."""
+        self.left_prepared = ""
+        if self._state(machine) != "PREPARED":
+            return
+        yield from self._fetch_base("BASE_RED")
+        yield from self._lock(machine)
+        try:
+            yield self._goto(f"{machine}-I")
+            if self._state(machine) != "PREPARED":
+                raise ActionFailed(f"{machine} is no longer prepared")
+            yield Skill(self.robot, f'bring_product_to{{place="{machine}", side="input"}}')
+            if not machine.endswith("-DS"):
+                yield from self._wait_output(machine)
+                yield from self._grab(f'get_product_from{{place="{machine}", side="output"}}')
         finally:
             self._release(machine)
         yield from self._dispose()

@@ -68,6 +68,9 @@
 
 ;;; To the glue: take our abandoned piece off a machine's output.
 (deftemplate clear (slot machine (type STRING)))
+;;; To the glue: feed a spare base into a machine our dropped put left PREPARED
+;;; (a DS or RS cannot be unprepared; nobody could use it otherwise).
+(deftemplate flush (slot machine (type STRING)))
 
 (defglobal ?*task-id* = 0)
 
@@ -118,6 +121,14 @@
   =>
   (assert (clear (machine ?m))))
 
+(defrule flush-what-we-left-prepared
+  (me (in-field TRUE) (holding FALSE) (left-prepared ?m&~""))
+  (not (task (state CLAIMING|ACTIVE)))
+  (not (execute))
+  (not (flush))
+  =>
+  (assert (flush (machine ?m))))
+
 (defrule dispose-what-nobody-needs
   (me (in-field TRUE) (holding TRUE))
   (not (task (state CLAIMING|ACTIVE)))
@@ -129,7 +140,7 @@
 ;;; ---- choosing -------------------------------------------------------------
 (defrule propose-order-unit
   (logical
-    (me (in-field TRUE) (holding FALSE) (piece-at ""))
+    (me (in-field TRUE) (holding FALSE) (piece-at "") (left-prepared ""))
     (not (task (state CLAIMING|ACTIVE)))
     (game (time ?now) (end ?game-end))
     (settings (start-margin ?margin))
@@ -256,4 +267,5 @@
            (find-all-facts ((?f enter)) TRUE)
            (find-all-facts ((?f dispose)) TRUE)
            (find-all-facts ((?f clear)) TRUE)
+           (find-all-facts ((?f flush)) TRUE)
            (find-all-facts ((?f task)) (member$ ?f:state (create$ CLAIMING ACTIVE)))))

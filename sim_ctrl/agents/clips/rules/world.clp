@@ -15,7 +15,8 @@
   (slot number (type INTEGER))
   (slot in-field (type SYMBOL) (allowed-symbols FALSE TRUE) (default FALSE))
   (slot holding (type SYMBOL) (allowed-symbols FALSE TRUE) (default FALSE))
-  (slot piece-at (type STRING) (default "")))      ; a machine holding our piece
+  (slot piece-at (type STRING) (default ""))       ; a machine holding our piece
+  (slot left-prepared (type STRING) (default ""))) ; a machine our dropped put left PREPARED
 
 (deftemplate machine
   (slot name (type STRING))
