@@ -459,11 +459,19 @@ class ClipsRobot(TaskAgent):
             f"wait={ENTRY_SPACING * (self.number - 1):.1f}}}",
         )
 
+    def _off_the_side(self) -> Task:
+        """Before a wait: leave a machine side or the entry, which hold one robot."""
+        assert self.world is not None
+        here = self.world.robots[self.robot].location
+        if here in self.exclusive:
+            yield self._goto(self.paths.aside(here))
+
     def _lock(self, machine: str) -> Task:
         """Wait in line for a machine of the team (a claim on the team channel)."""
         if not self._holds(machine):
             if self.number not in self.board.claims.get(machine, {}):
                 self._claim(machine)
+            yield from self._off_the_side()
             yield WaitUntil(
                 lambda w: self._holds(machine), timeout=LOCK_TIMEOUT, what=f"the {machine} lock"
             )
@@ -478,6 +486,8 @@ class ClipsRobot(TaskAgent):
                     raise
 
     def _wait_output(self, machine: str) -> Task:
+        if self._state(machine) not in ("READY-AT-OUTPUT", "BROKEN"):
+            yield from self._off_the_side()
         yield WaitUntil(
             lambda w: w.machine_state(machine) in ("READY-AT-OUTPUT", "BROKEN"),
             timeout=PROCESS_TIMEOUT,

@@ -8,6 +8,7 @@
 ;;; before it chooses again (tasks.clp).
 
 (defglobal ?*max-tries* = 3)
+(defglobal ?*cooldown* = 20.0)   ; game seconds an abandoned order unit is not chosen again
 
 (deffunction retryable (?reason)
   (or (str-index "missed" ?reason)
@@ -37,11 +38,20 @@
   ?r <- (step-result (task ?task) (seq ?seq) (ok FALSE))
   ?s <- (step (task ?task) (seq ?seq) (state RUNNING))
   ?t <- (task (id ?task) (resource ?res) (state ACTIVE))
+  (game (time ?now))
   =>
   (retract ?r)
   (modify ?s (state FAILED))
   (modify ?t (state FAILED))
+  (assert (cooldown (resource ?res) (until (+ ?now ?*cooldown*))))
   (assert (outbox (kind release) (resource ?res))))
+
+(defrule forget-expired-cooldown
+  (declare (salience -20))
+  (game (time ?now))
+  ?c <- (cooldown (until ?t&:(< ?t ?now)))
+  =>
+  (retract ?c))
 
 (defrule forget-stale-results
   (declare (salience -20))

@@ -63,6 +63,9 @@
 ;;; To the glue: drive into the field.
 (deftemplate enter)
 
+;;; An order unit we abandoned: not chosen again until then.
+(deftemplate cooldown (slot resource (type STRING)) (slot until (type NUMBER)))
+
 ;;; An order unit whose product is in the DS: claimed until the delivery counts.
 (deftemplate linger (slot resource (type STRING)))
 
@@ -148,6 +151,7 @@
            (points ?points) (estimate ?est))
     (order-unit (order ?id) (unit ?unit))
     (not (claim (resource =(unit-resource ?id ?unit))))
+    (not (cooldown (resource =(unit-resource ?id ?unit))))
     (test (>= (+ ?now ?est ?margin) ?begin))         ; its time has come
     (test (<= (+ ?now ?est) ?game-end))               ; it can still be delivered
     (test (neq (cap-station-for ?cap) ""))
