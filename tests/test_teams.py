@@ -90,7 +90,7 @@ def test_pddl1_is_one_create_sim_job_away(tmp_path: Path) -> None:
 
 
 def test_clips_vs_pddl1_robot_pods_and_a_planner_pod(tmp_path: Path) -> None:
-    """The seed's reference match: clips in three robot pods against pddl1."""
+    """The original reference match: clips in three robot pods against pddl1."""
     params = TemplateRenderer(default_templates_dir()).render_parameters("M", "clips", "pddl1")
     pods = [(p.template, p.vars.get("pod_name")) for p in params.template_parameters]
     assert pods == [

@@ -6,7 +6,7 @@
 ;;; the one worth most points per second and claims it over the team channel
 ;;; (an `outbox` fact the glue sends). The glue answers with `granted` or
 ;;; `lost` after the teammates had a step to object. A granted task expands
-;;; into steps (a product's machine visits, seed Figure 4); the lowest
+;;; into steps (a product's machine visits, docs/rules.md); the lowest
 ;;; pending step becomes an `execute` fact, which the glue runs as a sequence
 ;;; of skills and prepares and answers with a `step-result`.
 
