@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import clips
@@ -37,6 +37,7 @@ log = logging.getLogger(__name__)
 TEAM_SEND = "send_team_message"
 """The team channel request (docs/protocol.md); teammates get a `team_message`."""
 TEAM_MESSAGE = "team_message"
+RULES = Path(__file__).parent / "rules"
 RULE_FILES = ("world.clp", "tasks.clp", "recovery.clp")
 """Loaded in this order from the package's rules/ folder."""
 
@@ -113,10 +114,8 @@ class ClipsRobot(TaskAgent):
     def __init__(self) -> None:
         super().__init__()
         self.env = clips.Environment()
-        folder = resources.files("sim_ctrl.agents.clips") / "rules"
         for rule_file in RULE_FILES:
-            with resources.as_file(folder / rule_file) as path:
-                self.env.load(str(path))
+            self.env.load(str(RULES / rule_file))
         self.env.reset()
         self._facts: dict[str, Any] = {}
         self._machine_facts: dict[str, Any] = {}
