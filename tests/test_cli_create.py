@@ -237,7 +237,7 @@ def test_create_tournament_debug_dry_run(db: str) -> None:
 def test_create_tournament_unknown_team(db: str) -> None:
     result = runner.invoke(create_tournament_app, ["--db", db, "--name", "Cup", "greedy", "x"])
     assert result.exit_code == 2
-    assert "known teams: greedy, idle, pddl, pddl1" in result.stderr
+    assert "known teams: clips, greedy, idle, pddl, pddl1" in result.stderr
     assert job_names(db) == []
 
 

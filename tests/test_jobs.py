@@ -166,7 +166,8 @@ def test_duplicate_tournament_stores_nothing(store: JobStore, renderer: Template
 
 
 def test_unknown_team_stores_nothing(store: JobStore, renderer: TemplateRenderer) -> None:
-    with pytest.raises(UnknownTeamError, match=r"'Carologistics'.*known teams: greedy, idle"):
+    known = r"'Carologistics'.*known teams: clips, greedy, idle"
+    with pytest.raises(UnknownTeamError, match=known):
         create_tournament(store, renderer, "Cup", ["greedy", "Carologistics"], 1)
     with pytest.raises(UnknownTeamError):
         create_sim_job(store, renderer, "Cup", "greedy", "Carologistics")

@@ -32,6 +32,9 @@ ROBOTS = {"pddl1": 1}
 """Robots of a reference team other than 3 (pddl1: a single-robot planner team)."""
 AGENT_OF = {"pddl1": "pddl"}
 """The rcll-agent agent of a reference team whose name is not an agent's."""
+ROBOT_POD_TEAMS = ["clips"]
+"""Reference teams with robot pods instead of a central agent pod: not in PAIRINGS,
+whose tests expect agent pods; tests/test_teams.py renders and plays them."""
 PAIRINGS = list(itertools.product(REFERENCE_TEAMS, [*REFERENCE_TEAMS, "none"]))
 NAMESPACE = "sim-t-000001-1"
 SEED = 4242
@@ -286,7 +289,7 @@ def test_agent_pods_for_each_colour(
 
 
 def test_known_teams_are_the_fragments_without_none(shipped: TemplateRenderer) -> None:
-    assert shipped.known_teams() == REFERENCE_TEAMS
+    assert shipped.known_teams() == sorted([*REFERENCE_TEAMS, *ROBOT_POD_TEAMS])
 
 
 def test_parameter_vars_are_the_three_seed_variables(shipped: TemplateRenderer) -> None:
@@ -394,8 +397,8 @@ def test_unknown_team_lists_the_known_teams(shipped: TemplateRenderer) -> None:
         shipped.render_parameters("T", "Carologistics", "idle")
     message = str(caught.value)
     assert "Carologistics" in message
-    assert "greedy, idle, pddl, pddl1" in message
-    with pytest.raises(UnknownTeamError, match="known teams: greedy, idle, pddl, pddl1"):
+    assert "clips, greedy, idle, pddl, pddl1" in message
+    with pytest.raises(UnknownTeamError, match="known teams: clips, greedy, idle, pddl, pddl1"):
         shipped.render_parameters("T", "greedy", "nobody")
 
 

@@ -23,7 +23,7 @@ from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import validate_report
 from sim_ctrl.sim.variants import RULE_VARIANTS, rules, time_share
 
-SEEDS = (0, 1, 2, 3)
+SEEDS = (0, 1, 2, 3, 4, 5)
 AGENTS = ("greedy", "pddl", "clips")
 FLOOR = 0.5
 """A variant's mean must reach this share of the default-rules mean (times `time_share`)."""

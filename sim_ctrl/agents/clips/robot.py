@@ -567,6 +567,8 @@ class ClipsRobot(TaskAgent):
             if self._state(machine) != "PREPARED":
                 raise ActionFailed(f"{machine} is no longer prepared")
             yield Skill(self.robot, f'bring_product_to{{place="{machine}", side="input"}}')
+            if machine in self.board.caps:
+                self._set_cap(machine, False)  # the spare base took the buffered cap
             if not machine.endswith("-DS"):
                 yield from self._wait_output(machine)
                 yield from self._grab(f'get_product_from{{place="{machine}", side="output"}}')
