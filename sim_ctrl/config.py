@@ -51,10 +51,11 @@ RATING_BOOTSTRAP_SAMPLES = 1000
 ranges (1000 keeps the 2.5 % tails at 25 samples each; a fit takes ~1 ms)."""
 RATING_BOOTSTRAP_SEED = 1
 """Seed of the bootstrap resampling, so the same games give the same intervals."""
-RATING_PRIOR = 0.01
-"""Weight of the Gaussian prior on log-strengths (a ridge, in 1/log-strength²):
-keeps a team that won or lost every game at a finite rating; small enough to
-move a rating fitted on dozens of games by less than a point."""
+RATING_PRIOR = 0.1
+"""Weight of the Gaussian prior on log-strengths (a ridge, in 1/log-strength²; sd
+≈ 3.2, i.e. ±1370 Elo points): keeps a team that won or lost every game at a
+finite rating (4 games won of 4 put it ~700 Elo points up, not thousands), and
+moves a rating fitted on hundreds of games by a point or two."""
 RATING_ELO_BASE = 1500.0
 """Ratings print on the Elo scale: 1500 + 400/ln 10 · log-strength (so a 400
 point gap means 10:1 odds of a win against a loss)."""

@@ -12,8 +12,8 @@ Each is its own console script and a `sim-ctrl` subcommand.
 - get-delivery-times [-t T | --job NAME | --report FILE] [--format table|csv|json]
   [--plot FILE]
 - get-logs NAME [--container POD/CONTAINER] [--try N]: the container logs
-  that `run-sim-jobs --retain-logs` kept (local backend layout
-  `<logs-basedir>/<namespace>/<pod>/<container>.log`).
+  that `run-sim-jobs --retain-logs` kept (the local and Kubernetes backends'
+  layout `<logs-basedir>/<namespace>/<pod>/<container>.log`).
 """
 
 from __future__ import annotations
