@@ -468,8 +468,11 @@ def test_a_client_that_disconnects_mid_skill_is_recorded_as_disconnected() -> No
 
 
 def test_a_client_that_never_syncs_is_skipped_and_does_not_block_the_other_team() -> None:
-    step_timeout = 0.2
-    rules = {"production_time": 8.0, "overtime": 0.0}
+    # A step timeout far above the autosync client's reply time even on a loaded
+    # machine (magenta must never be skipped); 12+ steps would take 12+ s if every
+    # one waited for cyan, so the wall-time bound below still tells.
+    step_timeout = 1.0
+    rules = {"production_time": 12.0, "overtime": 0.0}
     with running_refbox(rules=rules, step_timeout=step_timeout) as box:
         lazy = box.client(CYAN)  # reads everything, never syncs
         box.client(MAGENTA, autosync=True)
@@ -477,7 +480,7 @@ def test_a_client_that_never_syncs_is_skipped_and_does_not_block_the_other_team(
     skipped = report["agents"]["CYAN"]["skipped_steps"]
     # Every step it got counts, except the one after the game ended...
     assert skipped == len(lazy.steps()) - 1
-    assert skipped >= 8
+    assert skipped >= 12
     assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
     # ...but only the first max_skipped_steps (3) were waited for.
     assert box.wall_time < 3 * step_timeout + 2.0
@@ -665,15 +668,17 @@ def test_a_client_that_never_reads_is_dropped_and_the_game_ends(
 
 
 def test_a_client_that_says_hello_and_then_nothing_is_skipped_each_step() -> None:
-    step_timeout = 0.1
-    rules = {"production_time": 5.0, "overtime": 0.0}
+    # As above: magenta's autosync replies well within 1 s even under load, and
+    # waiting for cyan at each of the 12+ steps would take 12+ s.
+    step_timeout = 1.0
+    rules = {"production_time": 12.0, "overtime": 0.0}
     with running_refbox(rules=rules, step_timeout=step_timeout) as box:
         mute = box.raw_socket()  # neither reads nor syncs
         mute.sendall(json.dumps({"method": "hello", "params": CYAN, "id": 0}).encode() + b"\n")
         box.client(MAGENTA, autosync=True)
         report = finish(box)
     skipped = report["agents"]["CYAN"]["skipped_steps"]
-    assert skipped >= 5
+    assert skipped >= 12
     assert box.wall_time < 3 * step_timeout + 2.0
     assert_timed_out(report, "CYAN", since=0.0)
     assert report["agents"]["MAGENTA"]["skipped_steps"] == 0

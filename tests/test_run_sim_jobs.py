@@ -20,6 +20,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
@@ -146,6 +147,40 @@ def runner_process(db: str, templates: Path, tmp_path: Path, *args: str) -> subp
 def stop(process: subprocess.Popen[str]) -> None:
     process.kill()
     process.communicate(timeout=WAIT)
+
+
+class Output:
+    """Collects a process's output while it runs, so a test can wait for a line."""
+
+    def __init__(self, process: subprocess.Popen[str]):
+        assert process.stdout is not None
+        self.process = process
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=self._read, args=(process.stdout,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream: io.TextIOBase) -> None:
+        with stream:
+            for line in stream:
+                self.lines.append(line)
+
+    @property
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, text: str) -> None:
+        wait_for(lambda: text in self.text, f"{text!r} in the output")
+
+    def finish(self) -> str:
+        """Wait for the process to end; all its output."""
+        self.process.wait(timeout=WAIT)
+        self._thread.join(WAIT)
+        return self.text
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.process.wait(timeout=WAIT)
+        self._thread.join(WAIT)
 
 
 # ---- the tournament ------------------------------------------------------------------
@@ -322,11 +357,15 @@ def test_run_sim_jobs_stops_with_an_error_when_its_store_is_deleted_mid_game(
 def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
     tmp_path: Path, db: str, store: JobStore, signals: int
 ) -> None:
-    templates = templates_copy(tmp_path, ["--rule", "production_time=300"])
+    # One SIGINT lets the game finish (a short lockstep one); after two it is aborted,
+    # so it is a realtime game of 15 minutes that cannot end on its own first.
+    refbox_args = ["--rule", "production_time=300"] if signals == 1 else ["--time-mode", "realtime"]
+    templates = templates_copy(tmp_path, refbox_args)
     first, second = create_tournament(
         store, TemplateRenderer(templates), "T", ["greedy", "idle"], 1, seed=1
     )
     runner = runner_process(db, templates, tmp_path)
+    collected = Output(runner)
     try:
         # The job must be claimed by this runner (not merely processes seen)
         # before the signal, or it could land while the runner still imports.
@@ -338,12 +377,15 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
             ),
             "the first game",
         )
-        for _ in range(signals):
+        # Each signal only once the runner has handled the one before: two that
+        # arrive before a busy runner is scheduled are delivered as one.
+        runner.send_signal(signal.SIGINT)
+        collected.wait_for("claiming no more jobs")
+        if signals == 2:
             runner.send_signal(signal.SIGINT)
-            time.sleep(0.2)
-        output, _ = runner.communicate(timeout=WAIT)
+        output = collected.finish()
     finally:
-        stop(runner)
+        collected.kill()
         kill_leftovers("sim-t-00000", runner)
 
     assert runner.returncode == 130, output
