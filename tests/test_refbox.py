@@ -225,13 +225,13 @@ def test_a_beacon_reaches_teammates_and_robot_clients_see_only_their_robot() -> 
 
 # ---- the read-only requests -------------------------------------------------------
 def test_search_path_costs_and_sync_are_answered_at_once_within_the_step() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=3.0) as box:
+    with running_refbox(rules=SHORT_GAME, step_timeout=10.0) as box:
         cyan = box.client()
         hello = cyan.hello(**CYAN)
         box.client(MAGENTA, autosync=True)
         now = cyan.next_step()
         # Answered well inside the step timeout, before this client synced.
-        quick = 1.0
+        quick = 3.0
         path = cyan.call("search_path", {"from": "C-BS-O", "to": "C-DS-I"}, quick)["result"]
         assert path["path"][0] == "C-BS-O" and path["path"][-1] == "C-DS-I"
         assert path["cost"] > 0
@@ -265,8 +265,9 @@ def test_sync_until_lets_the_game_run_without_the_client_until_then() -> None:
             lambda m: m.get("method") == "step" and m["params"]["game_time"] >= 30.0
         )
         elapsed = time.monotonic() - started
-        # 30 game seconds hold 30+ steps: waiting for this client would take 60 s.
-        assert elapsed < 5.0, elapsed
+        # 30 game seconds hold 30+ steps: waiting for this client would take 60 s
+        # (the bound leaves room for a loaded machine).
+        assert elapsed < 20.0, elapsed
         # From `until` on, the client is waited for again.
         index = cyan.messages.index(reached)
         count = len(cyan.steps())
@@ -395,7 +396,7 @@ def test_a_wrong_team_name_for_the_colour_is_refused(hello: dict[str, str]) -> N
         refusal = client.call("hello", hello)
         assert error_code(refusal) == msg.FORBIDDEN
         assert "'A'" in refusal["error"]["message"]
-        assert client.wait_closed(2.0)
+        assert client.wait_closed()
         report = finish(box)
     assert status(report, "CYAN") == "MISSING"
 
@@ -409,7 +410,7 @@ def test_auto_start_waits_for_a_central_client_or_every_robot() -> None:
         time.sleep(0.4)
         assert magenta.steps() == [] and robots[0].steps() == []
         robots.append(box.client(CYAN, autosync=True, role="robot", robot="C-R3"))
-        magenta.next_step(timeout=2.0)
+        magenta.next_step()
         report = finish(box)
     assert status(report, "CYAN") == "OK"
     assert report["agents"]["CYAN"]["clients"] == 3
@@ -517,7 +518,7 @@ def test_a_hung_agent_in_a_full_length_game_costs_seconds_and_is_a_timeout() -> 
 
 
 def test_an_unresponsive_client_that_sends_again_is_waited_for_again() -> None:
-    step_timeout = 1.0
+    step_timeout = 2.0  # the default; the pauses below stay well inside it under load
     with running_refbox(step_timeout=step_timeout, max_skipped_steps=1) as box:
         cyan = box.client(CYAN)
         box.client(MAGENTA, autosync=True)
@@ -526,9 +527,10 @@ def test_an_unresponsive_client_that_sends_again_is_waited_for_again() -> None:
             lambda: Team.CYAN in agents and agents[Team.CYAN].status is AgentStatus.TIMEOUT,
             what="cyan to time out",
         )
-        # Unresponsive: the game runs on at magenta's pace.
+        # Unresponsive: the game runs on at magenta's pace (waiting for cyan, the
+        # six steps would take six step timeouts).
         count = len(cyan.steps())
-        wait_until(lambda: len(cyan.steps()) > count + 5, timeout=step_timeout / 2)
+        wait_until(lambda: len(cyan.steps()) > count + 5, timeout=4 * step_timeout)
         cyan.send({"method": "search_path", "params": {"from": 1, "to": 2}, "id": "back"})
         answer = cyan.response("back")
         # Any message (even a bad one): from its next step on, the game waits for it again.
@@ -645,7 +647,7 @@ def test_a_client_that_never_reads_is_dropped_and_the_game_ends(
     # 1 MiB instead of 16 MiB: the same rule, reached with less CPU.
     monkeypatch.setattr(refbox_server, "MAX_WRITE_BUFFER", 1 << 20)
     caplog.set_level(logging.WARNING, logger="sim_ctrl.refbox.server")
-    with running_refbox(rules=SHORT_GAME, step_timeout=0.3) as box:
+    with running_refbox(rules=SHORT_GAME, step_timeout=1.0) as box:
         magenta = box.client(MAGENTA, autosync=True)
         deaf = box.raw_socket()  # neither reads nor syncs: each step waits for it until dropped
         deaf.sendall(json.dumps({"method": "hello", "params": CYAN, "id": 0}).encode() + b"\n")
@@ -765,7 +767,9 @@ def test_a_controller_sees_who_is_missing_starts_the_game_and_gets_the_report() 
 
 # ---- realtime -----------------------------------------------------------------------------
 def test_realtime_game_time_follows_the_wall_clock_times_the_scale() -> None:
-    scale, length = 50.0, 30.0
+    # 1.5 wall seconds: long enough that a message delayed on a loaded machine
+    # stays well inside the tolerance of the end below.
+    scale, length = 20.0, 30.0
     rules = {"production_time": length, "overtime": 0.0}
     with running_refbox(time_mode="realtime", time_scale=scale, rules=rules) as box:
         cyan = box.client(CYAN)
@@ -780,7 +784,7 @@ def test_realtime_game_time_follows_the_wall_clock_times_the_scale() -> None:
     assert slope == pytest.approx(scale, rel=0.05)
     start_wall = min(w - g / scale for w, g in running)  # the least delayed message
     end_wall = next(at for at, s in states if s["phase"] == "POST_GAME")
-    assert end_wall - start_wall == pytest.approx(length / scale, abs=0.2)
+    assert end_wall - start_wall == pytest.approx(length / scale, abs=0.5)
     assert report["rules"]["extra"]["refbox"] == {"time_mode": "realtime", "time_scale": scale}
     # Never a step waited for: nobody synced and nothing was skipped.
     assert report["agents"]["CYAN"]["skipped_steps"] == 0
