@@ -71,7 +71,9 @@ def test_a_whole_game_between_a_refbox_and_two_agent_processes(tmp_path: Path) -
     report_file = tmp_path / "report.json"
     refbox = [REFBOX, "--team-cyan", "A", "--key-cyan", "ka", "--team-magenta", "B"]
     refbox += ["--key-magenta", "kb", "--seed", "3", "--port", port, "--report", report_file]
-    refbox += ["--start-timeout", "20"]
+    # A generous step timeout: on a loaded machine an agent process may be descheduled
+    # for longer than the default 2 s, and no step may be skipped below.
+    refbox += ["--start-timeout", "20", "--step-timeout", "10"]
     magenta = magenta_agent_name()
     agent = ["--port", port, "--connect-timeout", "20"]
     with started(

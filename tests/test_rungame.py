@@ -9,11 +9,20 @@ import threading
 import time
 
 import pytest
-from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, SHORT_GAME, free_port, running_refbox
+from refbox_helpers import (
+    CONTROL_KEY,
+    CYAN,
+    MAGENTA,
+    SHORT_GAME,
+    free_port,
+    running_refbox,
+    wait_until,
+)
 from typer.testing import CliRunner
 
 from sim_ctrl.cli.main import app
 from sim_ctrl.protocol.client import Connection
+from sim_ctrl.protocol.vocabulary import Team
 from sim_ctrl.sim.report import validate_report
 
 runner = CliRunner()
@@ -46,6 +55,8 @@ def test_starts_the_game_when_both_agents_are_there_and_prints_the_report() -> N
 def test_starts_without_a_missing_team_and_the_report_says_so() -> None:
     with running_refbox(start="manual", rules=SHORT_GAME) as box:
         box.agent("greedy", CYAN)
+        # The 1 s start timeout is for magenta only, however slowly cyan's thread starts.
+        wait_until(lambda: any(c.team is Team.CYAN for c in box.server.clients), what="cyan")
         code, out, err = run_game(box.port, "--start-timeout", "1")
         box.join()
     assert code == 0, err
