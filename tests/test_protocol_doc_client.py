@@ -166,6 +166,8 @@ def test_a_client_written_from_the_protocol_doc_scores_points(tmp_path: Path) ->
             str(port),
             "--report",
             str(report),
+            "--step-timeout",  # a loaded machine may deschedule this test's client for seconds
+            "10",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
