@@ -492,3 +492,38 @@ def test_sufficient_container_must_exist(shipped: TemplateRenderer) -> None:
     params.template_parameters[0].sufficient_containers = ["run-gaem"]
     with pytest.raises(TemplateError, match="sufficient container 'run-gaem'"):
         shipped.render_game(params, namespace=NAMESPACE, job_name="T:1:greedy", game_seed=1)
+
+
+def test_a_validated_shape_does_not_let_other_values_through(shipped: TemplateRenderer) -> None:
+    # Each shape is validated once (create-tournament renders many pairings that
+    # differ only in names); what the schema checks (types, fields, enums) is part of it.
+    def pod(name: str, policy: Any, port: Any) -> Obj:
+        return {
+            "apiVersion": "v1",
+            "kind": "Pod",
+            "metadata": {"name": name, "namespace": NAMESPACE},
+            "spec": {
+                "restartPolicy": policy,
+                "containers": [{"name": "c", "image": "i", "ports": [{"containerPort": port}]}],
+            },
+        }
+
+    shipped.validate([pod("a", "Never", 80)])
+    shipped.validate([pod("b", "Never", 81)])  # other name, other number: still valid
+    shipped.validate([pod("c", "Always", 80)])
+    for bad in (pod("d", ["Never"], 80), pod("e", "Never", "80"), pod("f", True, 80)):
+        with pytest.raises(kubernetes_validate.ValidationError):
+            kubernetes_validate.validate(bad, KUBERNETES_VERSION, strict=True)
+        with pytest.raises(TemplateError, match="not a valid Kubernetes"):
+            shipped.validate([bad])
+        with pytest.raises(TemplateError, match="not a valid Kubernetes"):
+            shipped.validate([bad])  # and again: failures are not remembered as valid
+
+
+def test_known_teams_see_a_new_fragment(templates: Path) -> None:
+    renderer = TemplateRenderer(templates)
+    assert "newteam" not in renderer.known_teams()
+    shutil.copy(templates / "team-greedy.j2", templates / "team-newteam.j2")
+    assert "newteam" in renderer.known_teams()
+    (templates / "team-newteam.j2").unlink()
+    assert "newteam" not in renderer.known_teams()

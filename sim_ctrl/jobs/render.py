@@ -34,8 +34,10 @@ import functools
 import hashlib
 import logging
 import re
+import time
 import traceback
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -132,10 +134,25 @@ class TemplateRenderer:
         )
         self.env.filters["label_value"] = label_value
         self.env.globals["fail"] = _fail
+        self._teams_listed: tuple[int, tuple[str, ...]] | None = None
 
     # ---- teams ---------------------------------------------------------------
     def known_teams(self) -> list[str]:
-        """Team names with a fragment `team-<NAME>.j2`, sorted, without "none"."""
+        """Team names with a fragment `team-<NAME>.j2`, sorted, without "none".
+
+        The listing is kept while the folder's modification time stays the same
+        (adding, removing or renaming a file changes it) and is over a second
+        old (file times are as coarse as the kernel's clock tick):
+        create-tournament asks twice per pairing.
+        """
+        try:
+            stamp: int | None = self.templates_dir.stat().st_mtime_ns
+        except OSError:
+            stamp = None
+        if stamp is not None and time.time_ns() - stamp < _LISTING_SETTLED_NS:
+            stamp = None  # changed just now: a change within the same clock tick would not show
+        if stamp is not None and self._teams_listed is not None and self._teams_listed[0] == stamp:
+            return list(self._teams_listed[1])
         teams = []
         for path in self.templates_dir.glob(f"{TEAM_PREFIX}*{TEAM_SUFFIX}"):
             name = path.name[len(TEAM_PREFIX) : -len(TEAM_SUFFIX)]
@@ -145,7 +162,10 @@ class TemplateRenderer:
                 log.warning("ignoring %s: a team name is letters, digits, '_', '.', '+', '-'", path)
                 continue
             teams.append(name)
-        return sorted(teams)
+        teams.sort()
+        if stamp is not None:
+            self._teams_listed = (stamp, tuple(teams))
+        return teams
 
     def check_team(self, name: str, color: str, *, allow_none: bool = False) -> None:
         """Raise UnknownTeamError unless `name` has a fragment ("none" only if
@@ -270,13 +290,19 @@ class TemplateRenderer:
             what = f"{where}{kind}/{name}"
             if not isinstance(obj.get("apiVersion"), str) or not isinstance(kind, str):
                 raise TemplateError(f"{what}: every object needs apiVersion and kind")
-            validator, version = _validator(self.kubernetes_version, kind, obj["apiVersion"], what)
-            error = jsonschema.exceptions.best_match(validator.iter_errors(dict(obj)))
-            if error is not None:
-                path = ".".join(str(part) for part in error.path) or "(top level)"
-                raise TemplateError(
-                    f"{what} is not a valid Kubernetes {version} object: {path}: {error.message}"
-                )
+            checker = _validator(self.kubernetes_version, kind, obj["apiVersion"], what)
+            shape = (checker.key, _shape(obj, checker.vocabulary))
+            if shape not in _VALID_SHAPES:
+                error = jsonschema.exceptions.best_match(checker.validator.iter_errors(dict(obj)))
+                if error is not None:
+                    path = ".".join(str(part) for part in error.path) or "(top level)"
+                    raise TemplateError(
+                        f"{what} is not a valid Kubernetes {checker.version} object: "
+                        f"{path}: {error.message}"
+                    )
+                if len(_VALID_SHAPES) >= _VALID_SHAPES_MAX:
+                    _VALID_SHAPES.clear()
+                _VALID_SHAPES.add(shape)
             problem = _name_problem(obj)
             if problem:
                 raise TemplateError(f"{what}: {problem}")
@@ -427,10 +453,78 @@ def _definitions(version: str) -> Any:
     )
 
 
-_VALIDATORS: dict[tuple[str, str, str], Any] = {}
+@dataclass(frozen=True)
+class _Checker:
+    """The strict validator of one kind and what its schema compares strings with."""
+
+    key: tuple[str, str, str]
+    validator: Any
+    version: str
+    """major.minor, for messages."""
+    vocabulary: frozenset[str] | None
+    """Every string the schema names (enum, const); None when it also constrains
+    strings otherwise (pattern, lengths): then every string counts."""
 
 
-def _validator(desired: str, kind: str, api_version: str, what: str) -> tuple[Any, str]:
+_VALIDATORS: dict[tuple[str, str, str], _Checker] = {}
+_VALID_SHAPES: set[tuple[Any, ...]] = set()
+"""Shapes (see `_shape`) of objects that validated: the same shape is valid again."""
+_VALID_SHAPES_MAX = 100_000
+_LISTING_SETTLED_NS = 1_000_000_000
+_TEXT = object()
+"""A string the schema does not look at beyond its type."""
+_STRING_KEYWORDS = frozenset({"pattern", "minLength", "maxLength"})
+"""What jsonschema checks of a string besides its type and enum (it asserts no
+`format` unless given a format checker)."""
+_SCHEMA_MAPS = frozenset({"properties", "patternProperties", "$defs", "definitions"})
+
+
+def _shape(value: Any, vocabulary: frozenset[str] | None) -> Any:
+    """What validating `value` against a schema with this vocabulary depends on:
+    the structure, key names, types, numbers, and only those strings the schema
+    names (enum/const values); any other string is just a string to it. So two
+    objects of one shape are both valid or both not, and each shape of a
+    tournament's manifests is validated once (create-tournament renders every
+    pairing, which differ only in names)."""
+    if isinstance(value, str):
+        return value if vocabulary is None or value in vocabulary else _TEXT
+    if isinstance(value, dict):
+        return ("{", tuple((key, _shape(item, vocabulary)) for key, item in value.items()))
+    if isinstance(value, list):
+        return ("[", tuple(_shape(item, vocabulary) for item in value))
+    return (type(value).__name__, value)  # 1, 1.0 and True hash alike but differ in type
+
+
+def _schema_strings(schema: Any, found: set[str]) -> bool:
+    """Add the enum/const strings of `schema` to `found`; False if it also
+    constrains strings by pattern, length or an asserted format."""
+    if isinstance(schema, list):
+        return all([_schema_strings(item, found) for item in schema])
+    if not isinstance(schema, dict):
+        return True
+    plain = True
+    for keyword, value in schema.items():
+        if keyword in _SCHEMA_MAPS and isinstance(value, dict):
+            plain = all([_schema_strings(item, found) for item in value.values()]) and plain
+        elif keyword == "enum" and isinstance(value, list):
+            found.update(item for item in value if isinstance(item, str))
+        elif keyword == "const":
+            if isinstance(value, str):
+                found.add(value)
+        elif keyword in _STRING_KEYWORDS:
+            plain = False
+        elif isinstance(value, dict | list):
+            plain = _schema_strings(value, found) and plain
+    return plain
+
+
+@functools.cache
+def _definitions_vocabulary(version: str) -> frozenset[str] | None:
+    found: set[str] = set()
+    return frozenset(found) if _schema_strings(_definitions(version), found) else None
+
+
+def _validator(desired: str, kind: str, api_version: str, what: str) -> _Checker:
     """A strict validator for one kind, as `kubernetes_validate.validate(...,
     strict=True)` builds it, but built once: that function reads the schema
     files (megabytes of JSON) on every call, far too slow for a tournament of
@@ -451,8 +545,17 @@ def _validator(desired: str, kind: str, api_version: str, what: str) -> tuple[An
             ) from error
         registry: Registry = Resource.from_contents(schema) @ Registry()
         registry = Resource.from_contents(_definitions(version)) @ registry
-        _VALIDATORS[key] = jsonschema.validators.Draft202012Validator(schema, registry=registry)
-    return _VALIDATORS[key], kubernetes_validate.utils.major_minor(version)
+        found: set[str] = set()
+        definitions = _definitions_vocabulary(version)
+        plain = _schema_strings(schema, found)
+        vocabulary = None if not plain or definitions is None else frozenset(found | definitions)
+        _VALIDATORS[key] = _Checker(
+            key=key,
+            validator=jsonschema.validators.Draft202012Validator(schema, registry=registry),
+            version=kubernetes_validate.utils.major_minor(version),
+            vocabulary=vocabulary,
+        )
+    return _VALIDATORS[key]
 
 
 def _parameters_from_docs(name: str, docs: list[Any]) -> list[TemplateParameter]:

@@ -1,0 +1,244 @@
+"""CPU benchmark: CPU seconds per tournament game by process, and games per hour.
+
+Run with `.venv/bin/python benchmarks/bench_cpu.py [--games N] [--mixed-games M]`.
+
+Two tournaments on the local backend, each in a temporary SQLite store,
+played with `run_sim_jobs` exactly as run-sim-jobs plays them (lockstep
+games as game.yaml.j2 renders them):
+
+1. greedy vs greedy, `--parallel 1`: CPU seconds (user + system) per game
+   by process — rcll-refbox, run-game, each agent (by agent name), and the
+   controller (this process's own CPU while the tournament runs) — with the
+   total against the goal (<= 1.0 s per game);
+2. a mixed tournament of the reference agents (greedy, pddl, idle), every
+   pairing with both colours, with `--parallel 2`: games per wall hour (goal
+   >= 5,000 on a 2-core machine) and the same CPU table.
+
+CPU is measured, not wall time, because the machine may be shared: each
+container's command runs under a small wrapper (this file, run with
+`--wrap`) that waits for it with `os.wait4` and appends its resource usage
+to a file; the controller's share is `getrusage(RUSAGE_SELF)` of this
+process over the run (its worker threads, rendering, store, collecting the
+reports). The wrappers' own start-up is measured too and left out of the
+per-game total (it is not part of a game). Medians over games are printed
+with the means, since a shared machine adds outliers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import resource
+import signal
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+GOAL_CPU_PER_GAME = 1.0
+GOAL_GAMES_PER_HOUR = 5000.0
+USAGE_ENV = "SIM_CTRL_BENCH_USAGE"
+
+
+# ---- the wrapper (runs as `python -S bench_cpu.py --wrap ARGV...`) ----------
+def wrap(argv: list[str]) -> int:
+    """Run argv as a child, record its CPU seconds, exit as it did.
+
+    The wrapper ignores SIGTERM/SIGINT (the backend signals the whole process
+    group at teardown), so it outlives the child and still records it; the
+    child gets the default handlers back before exec.
+    """
+    started = time.perf_counter()
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    pid = os.fork()
+    if pid == 0:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        try:
+            os.execv(argv[0], argv)
+        finally:
+            os._exit(127)
+    _, status, usage = os.wait4(pid, 0)
+    record = {
+        "argv": argv,
+        "user": usage.ru_utime,
+        "sys": usage.ru_stime,
+        "wall": time.perf_counter() - started,
+        "namespace": os.environ.get("SIM_CTRL_NAMESPACE", ""),
+    }
+    with open(os.environ[USAGE_ENV], "a", encoding="utf-8") as out:
+        out.write(json.dumps(record) + "\n")  # one short write: atomic with O_APPEND
+    if os.WIFSIGNALED(status):
+        signal.signal(os.WTERMSIG(status), signal.SIG_DFL)
+        os.kill(os.getpid(), os.WTERMSIG(status))
+    return os.waitstatus_to_exitcode(status)
+
+
+# ---- the benchmark ------------------------------------------------------------
+def process_name(argv: list[str]) -> str:
+    """refbox, run-game, agent <name>, or the command's name."""
+    command = Path(argv[0]).name
+    if command == "rcll-refbox":
+        return "refbox"
+    if command == "rcll-agent" and len(argv) > 1:
+        return f"agent {argv[1]}"
+    return command
+
+
+def make_backend(usage_file: Path) -> Any:
+    from sim_ctrl.runner.backends.local import LocalBackend
+
+    class MeasuredBackend(LocalBackend):
+        """The local backend with each container's command under the wrapper."""
+
+        def _start(self, handle: Any, plan: Any) -> Any:
+            env = dict(plan.env)
+            env[USAGE_ENV] = str(usage_file)
+            argv = [sys.executable, "-S", "-E", str(Path(__file__).resolve()), "--wrap", *plan.argv]
+            return super()._start(handle, dataclasses.replace(plan, argv=argv, env=env))
+
+    return MeasuredBackend
+
+
+def cpu_self() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def cpu_children() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+@dataclasses.dataclass
+class Run:
+    label: str
+    games: int
+    wall: float
+    controller_cpu: float
+    children_cpu: float
+    records: list[dict[str, Any]]
+    failures: list[str]
+
+
+def play(label: str, teams: list[str], games: int, parallel: int, seed: int) -> Run:
+    from sim_ctrl.config import default_templates_dir
+    from sim_ctrl.jobs.render import TemplateRenderer
+    from sim_ctrl.jobs.tournament import create_tournament
+    from sim_ctrl.runner.controller import RunOptions, run_sim_jobs
+    from sim_ctrl.store.base import open_store
+
+    renderer = TemplateRenderer(default_templates_dir())
+    with tempfile.TemporaryDirectory(prefix="bench-cpu-") as folder:
+        url = f"sqlite:///{Path(folder) / 'jobs.sqlite'}"
+        usage_file = Path(folder) / "usage.jsonl"
+        usage_file.touch()
+        store = open_store(url)
+        if len(set(teams)) == 1:  # create_tournament needs two distinct teams
+            from sim_ctrl.jobs.tournament import create_sim_job
+
+            for number in range(games):
+                create_sim_job(store, renderer, label, teams[0], teams[0], seed=seed + number)
+        else:
+            per_iteration = len(teams) * (len(teams) - 1)
+            iterations = max(1, math.ceil(games / per_iteration))
+            create_tournament(store, renderer, label, teams, iterations, seed=seed)
+        store.close()
+        options = RunOptions(tournament=label, parallel=parallel, worker="bench")
+        backend = make_backend(usage_file)
+        self_before, children_before = cpu_self(), cpu_children()
+        summary = run_sim_jobs(url, renderer, backend, options)
+        controller_cpu = cpu_self() - self_before
+        children_cpu = cpu_children() - children_before
+        records = [json.loads(line) for line in usage_file.read_text().splitlines() if line]
+    completed = [o for o in summary.outcomes if o.result == "completed"]
+    failures = [
+        f"{o.job_name} try {o.attempt}: {o.result}: {o.reason}"
+        for o in summary.outcomes
+        if o.result != "completed"
+    ]
+    return Run(
+        label, len(completed), summary.wall_seconds, controller_cpu, children_cpu, records, failures
+    )
+
+
+def cpu_table(run: Run) -> float:
+    """Print CPU seconds per game by process; return the mean total per game."""
+    per_game: dict[str, dict[str, float]] = {}
+    for record in run.records:
+        game = per_game.setdefault(record["namespace"], {})
+        name = process_name(record["argv"])
+        game[name] = game.get(name, 0.0) + record["user"] + record["sys"]
+    games = max(1, run.games)
+    wrapped = sum(r["user"] + r["sys"] for r in run.records)
+    wrappers = max(0.0, run.children_cpu - wrapped)
+    processes: dict[str, list[float]] = {}
+    for record in run.records:
+        processes.setdefault(process_name(record["argv"]), []).append(
+            record["user"] + record["sys"]
+        )
+    print(f"   {'process':<16} {'s/game':>8} {'median s/process':>17}")
+    for name in sorted(processes):
+        values = processes[name]
+        print(
+            f"   {name:<16} {sum(values) / games:8.3f} {statistics.median(values):17.3f}"
+            f"   ({len(values)} processes)"
+        )
+    controller = run.controller_cpu / games
+    print(f"   {'controller':<16} {controller:8.3f}")
+    totals = [sum(game.values()) for game in per_game.values()]
+    total = wrapped / games + controller
+    print(
+        f"   {'total':<16} {total:8.3f}   median game {statistics.median(totals) + controller:.3f}"
+        f"   (wrappers, not counted: {wrappers / games:.3f} s/game)"
+    )
+    return total
+
+
+def main() -> int:
+    if len(sys.argv) > 1 and sys.argv[1] == "--wrap":
+        return wrap(sys.argv[2:])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--games", type=int, default=12, help="greedy vs greedy games (1.)")
+    parser.add_argument(
+        "--mixed-games", type=int, default=24, help="games of the mixed tournament (2.)"
+    )
+    parser.add_argument("--parallel", type=int, default=2, help="--parallel of 2.")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+
+    met = True
+    if args.games > 0:
+        run = play("CpuGreedy", ["greedy"], args.games, 1, args.seed)
+        print(f"1. greedy vs greedy, --parallel 1, {run.games} games, {run.wall:.1f} s wall")
+        for failure in run.failures:
+            print(f"   {failure}")
+        total = cpu_table(run)
+        print(f"   CPU per game {total:.3f} s (goal <= {GOAL_CPU_PER_GAME:.1f} s)")
+        met = met and total <= GOAL_CPU_PER_GAME and not run.failures
+    if args.mixed_games > 0:
+        teams = ["greedy", "pddl", "idle"]
+        run = play("CpuMixed", teams, args.mixed_games, args.parallel, args.seed)
+        rate = run.games / run.wall * 3600
+        print(
+            f"\n2. {', '.join(teams)}, every pairing, --parallel {args.parallel}: "
+            f"{run.games} games in {run.wall:.1f} s = {rate:.0f} games/h "
+            f"(goal >= {GOAL_GAMES_PER_HOUR:.0f})"
+        )
+        for failure in run.failures:
+            print(f"   {failure}")
+        total = cpu_table(run)
+        print(f"   CPU per game {total:.3f} s; {3600 / total:.0f} games per CPU hour")
+        met = met and rate >= GOAL_GAMES_PER_HOUR and not run.failures
+    print(f"\nRESULT: goals {'met' if met else 'NOT met'}")
+    return 0 if met else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
