@@ -16,6 +16,7 @@ subclass's business (`_ready`, `_slide_for_spare`).
 from __future__ import annotations
 
 import logging
+import math
 import re
 from typing import Any
 
@@ -154,7 +155,9 @@ class GreedyTasks(TaskAgent):
         if spot is not None and spot != here:
             yield self._goto(robot, spot)
         until = self.now + IDLE_RECHECK
-        yield WaitUntil(lambda w: books.version != version or w.time >= until, what="news")
+        yield WaitUntil(
+            lambda w: books.version != version or w.time >= until, what="news", wakes=until
+        )
 
     def _fetch_base(self, robot: str, color: str) -> Task:
         """Take a base of `color` from the BS output (the caller holds the BS lock)."""
@@ -162,7 +165,10 @@ class GreedyTasks(TaskAgent):
         yield self._goto(robot, f"{bs}-O")
         yield Prepare(bs, {"side": "OUTPUT", "color": color}, accepted=BS_DISPENSING)
         yield WaitUntil(
-            lambda w: w.machine_state(bs) == "READY-AT-OUTPUT", timeout=30.0, what=f"{bs}"
+            lambda w: w.machine_state(bs) == "READY-AT-OUTPUT",
+            timeout=30.0,
+            what=f"{bs}",
+            wakes=math.inf,  # a machine state: news
         )
         for attempt in range(GRAB_ATTEMPTS):
             try:
@@ -267,6 +273,7 @@ class GreedyTasks(TaskAgent):
                 lambda w: w.machine_state(cs) in ("READY-AT-OUTPUT", "BROKEN"),
                 timeout=150.0,
                 what=f"{cs} to retrieve the cap",
+                wakes=math.inf,  # a machine state: news
             )
             if self.state(cs) == "BROKEN":
                 raise ActionFailed(f"{cs} broke while retrieving the cap")

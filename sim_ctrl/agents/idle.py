@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 from sim_ctrl.agents.base import Agent
 
 
 class IdleAgent(Agent):
     name = "idle"
+
+    def sleep_until(self) -> float:
+        """Nothing to do, ever: wake only for news (it ignores that too)."""
+        return math.inf

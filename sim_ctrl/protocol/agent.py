@@ -6,6 +6,13 @@ least once per game second, with the game_state notification). The messages
 are notifications and responses as in `sim_ctrl.protocol.messages`; the
 returned list holds requests. An agent that raises is marked CRASHED in the
 report and is not called again; the game goes on.
+
+After each `step` the simulator asks `sleep_until()`: an agent with nothing
+to do until something happens (every robot busy with a skill, say) answers
+a game time, or `math.inf`, and is not called for rounds whose only news is
+the periodic game_state before that time. Over TCP the client SDK sends the
+same answer with its `sync`, and the refbox skips the same rounds, so a game
+is the same in process and over the wire.
 """
 
 from __future__ import annotations
@@ -26,3 +33,14 @@ class Agent:
     def step(self, now: float, messages: list[Message]) -> list[Message]:
         """React to `messages` at game time `now`; return requests to send."""
         return []
+
+    def sleep_until(self) -> float:
+        """Game time before which a round that brings only the periodic
+        game_state need not call `step` (asked after every step; `math.inf`:
+        only other news wakes the agent). The default 0.0 means every round.
+
+        Answer only what is safe: the skipped rounds' game_state is not lost
+        (the next step gets the current one), but the agent does not see
+        time pass in between.
+        """
+        return 0.0

@@ -5,14 +5,16 @@
 `TimeoutError`, leaving the connection usable). `run_agent` plays one game with any
 `sim_ctrl.protocol.agent.Agent` over the wire: it collects notifications
 and responses until the referee's `step`, calls `agent.step`, sends the
-requests and answers `sync` — exactly the calls the simulator makes in
-process. Imports nothing but the protocol package, so it can ship to teams.
+requests and answers `sync` (saying how long the agent may sleep,
+`Agent.sleep_until`) — exactly the calls the simulator makes in process.
+Imports nothing but the protocol package, so it can ship to teams.
 """
 
 from __future__ import annotations
 
 import itertools
 import logging
+import math
 import socket
 import time
 from collections.abc import Callable
@@ -76,6 +78,10 @@ class Connection:
 
     def send(self, message: dict[str, Any]) -> None:
         self._socket.sendall(encode(message))
+
+    def send_all(self, messages: list[dict[str, Any]]) -> None:
+        """Send several messages with one write."""
+        self._socket.sendall(b"".join(encode(message) for message in messages))
 
     def receive(self, timeout: float | None = None) -> dict[str, Any] | None:
         """The next message (a backlog first); None when the refbox closed.
@@ -182,6 +188,15 @@ class RunSummary:
     final_phase: str = ""
 
 
+def sync_params(agent: Agent) -> dict[str, Any]:
+    """The `sync` params that tell the refbox how long `agent` may sleep
+    (`Agent.sleep_until`): `{"sleep_until": T}`, "news" for no time limit."""
+    until = float(agent.sleep_until())
+    if until <= 0.0:
+        return {}
+    return {"sleep_until": "news" if math.isinf(until) else until}
+
+
 def run_agent(
     agent: Agent,
     host: str,
@@ -223,9 +238,8 @@ def run_agent(
                 requests = agent.step(now, pending)
                 pending = []
                 try:
-                    for request in requests:
-                        connection.send(request)
-                    connection.send(msg.request(msg.SYNC, {}))
+                    # The step's requests and its sync in one write (one system call).
+                    connection.send_all([*requests, msg.request(msg.SYNC, sync_params(agent))])
                 except OSError:
                     break
                 summary.requests += len(requests)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from typing import Any
@@ -66,6 +67,10 @@ class WaitUntil(Action):
     predicate: Callable[[World], bool]
     timeout: float | None = None
     what: str = "condition"
+    wakes: float | None = None
+    """For `TaskAgent.sleep_until`: the game time from which the predicate may
+    turn true without news (math.inf: only news, a machine's state say, can
+    make it true); None: unknown, so the agent is called every round."""
 
 
 @dataclass
@@ -142,6 +147,43 @@ class TaskAgent(Agent):
         world.responses.clear()  # every response was seen by the polls above
         out, self._outbox = self._outbox, []
         return out
+
+    def sleep_until(self) -> float:
+        """Until when no robot's task can move on without news: every robot runs
+        a skill (its end, or the answer to its request, is news), waits for a
+        lock another robot holds, or waits with `WaitUntil.wakes` set (until
+        then, or its timeout). 0.0 as soon as one robot could act on the clock
+        alone (a prepare, a wait of unknown kind, a condition already true)."""
+        world = self.world
+        if world is None or not world.running:
+            return 0.0
+        until = math.inf
+        for robot in self.robot_names:
+            running = self._tasks.get(robot)
+            action = running.action if running is not None else None
+            if isinstance(action, Skill):
+                status = world.skills.get(action.robot)
+                if (
+                    action.skill_id is not None
+                    and status is not None
+                    and status.id == action.skill_id
+                    and status.status != "RUNNING"
+                ):
+                    return 0.0  # ended: the next step moves on
+            elif isinstance(action, WaitUntil):
+                if action.wakes is None or action.predicate(world):
+                    return 0.0
+                until = min(until, action.wakes)
+                if action.timeout is not None:
+                    until = min(until, action.started + action.timeout)
+            elif isinstance(action, Acquire):
+                if self.locks.get(action.resource) in (None, robot):
+                    return 0.0
+                if action.timeout is not None:
+                    until = min(until, action.started + action.timeout)
+            else:
+                return 0.0
+        return until
 
     def _task_advance(self, robot: str) -> None:
         for _ in range(50):  # actions that complete at once are chained

@@ -163,6 +163,10 @@ class Game:
         self.rejections: dict[Team, Counter[int]] = {team: Counter() for team in Team}
         self._outbox: dict[Team, list[dict[str, Any]]] = {team: [] for team in Team}
         self._dirty: dict[Team, set[str]] = {team: set() for team in Team}
+        self._sleep_until: dict[Team, float] = {team: 0.0 for team in Team}
+        """Per team: the game time its in-process agent sleeps until (`Agent.sleep_until`)."""
+        self._owed: set[Team] = set()
+        """Teams whose agent slept through a game_state: their next messages carry one."""
         self.referee = Referee(self)
 
     # ------------------------------------------------------------------
@@ -270,8 +274,23 @@ class Game:
             "agent_status", team=str(team), status=str(record.status), message=record.message
         )
 
-    def collect_messages(self, team: Team) -> list[dict[str, Any]]:
-        """Everything `team` should hear now: queued messages plus fresh infos."""
+    def collect_messages(self, team: Team, sleep_until: float = 0.0) -> list[dict[str, Any]]:
+        """Everything `team` should hear now: queued messages plus fresh infos.
+
+        Args:
+            sleep_until: the team's agent sleeps (`Agent.sleep_until`): before
+                this game time a round that brings only the periodic game_state
+                gives nothing, and the next messages include the then current
+                game_state instead.
+        """
+        if self.now < sleep_until and not self.has_news(team):
+            if msg.GAME_STATE in self._dirty[team]:
+                self._dirty[team].discard(msg.GAME_STATE)
+                self._owed.add(team)
+            return []
+        if team in self._owed and (self._dirty[team] or self._outbox[team]):
+            self._owed.discard(team)
+            self._dirty[team].add(msg.GAME_STATE)
         queued, self._outbox[team] = self._outbox[team], []
         dirty, self._dirty[team] = self._dirty[team], set()
         infos = [
@@ -280,6 +299,14 @@ class Game:
             if method in dirty
         ]
         return infos + queued
+
+    def has_news(self, team: Team) -> bool:
+        """Whether `team` has more to hear than the periodic game_state (an agent
+        asleep, see `Agent.sleep_until`, is woken by news; the end of the game
+        is news)."""
+        if self.phase is not GamePhase.PRODUCTION:
+            return True
+        return bool(self._outbox[team]) or any(m != msg.GAME_STATE for m in self._dirty[team])
 
     def step_agents(self) -> None:
         """Let every agent react at this instant until nobody has news.
@@ -291,7 +318,7 @@ class Game:
             spoke = False
             for team, setup in self.teams.items():
                 record = self.agents.get(team)
-                messages = self.collect_messages(team)
+                messages = self.collect_messages(team, self._sleep_until[team])
                 if not messages or setup.agent is None or record is None:
                     continue
                 if record.status is not AgentStatus.OK:
@@ -299,6 +326,7 @@ class Game:
                 record.calls += 1
                 try:
                     requests = setup.agent.step(self.now, messages)
+                    self._sleep_until[team] = float(setup.agent.sleep_until())
                 except Exception as error:
                     self._agent_crashed(team, record, error)
                     continue

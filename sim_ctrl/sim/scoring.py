@@ -340,6 +340,10 @@ class Scoreboard:
 
     def __init__(self) -> None:
         self.entries: list[PointEntry] = []
+        # Running sums per team and phase over entries[:_summed]: the game state
+        # carries the score about twice a game second, so no rescan per message.
+        self._summed = 0
+        self._phase_sums: dict[Team, dict[str, int]] = {}
 
     def add(
         self, t: float, team: Team, points: int, reason: str, phase: str = PRODUCTION_PHASE
@@ -360,11 +364,14 @@ class Scoreboard:
 
     def phase_totals(self, team: Team) -> dict[str, int]:
         """Unclipped sum per phase (report `phase-points-<team>`, rules §10.2)."""
-        totals: dict[str, int] = {}
-        for e in self.entries:
-            if e.team == team:
-                totals[e.phase] = totals.get(e.phase, 0) + e.points
-        return totals
+        entries = self.entries
+        if len(entries) < self._summed:  # entries were removed: start over
+            self._summed, self._phase_sums = 0, {}
+        for e in entries[self._summed :]:
+            sums = self._phase_sums.setdefault(e.team, {})
+            sums[e.phase] = sums.get(e.phase, 0) + e.points
+        self._summed = len(entries)
+        return dict(self._phase_sums.get(team, {}))
 
     def game_state_points(self, team: Team) -> int:
         """The score agents see and the game compares: each phase clipped at 0 (rules §1.6)."""

@@ -269,7 +269,11 @@ class PddlAgent(GoalSelection, Dispatcher):
                         # Right after a failure a machine may still be settling; the
                         # robot may hold a product worth keeping: try again shortly.
                         job.failures += 1
-                        yield WaitUntil(_after(world.time + REPLAN_DELAY), what="settling")
+                        yield WaitUntil(
+                            _after(world.time + REPLAN_DELAY),
+                            what="settling",
+                            wakes=world.time + REPLAN_DELAY,
+                        )
                         continue
                     self.cooldown[self._goal_key(job.goal)] = world.time + GOAL_COOLDOWN
                     return

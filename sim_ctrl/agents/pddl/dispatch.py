@@ -102,7 +102,9 @@ class Requirement:
         world = agent.world
         assert world is not None
         if self.not_before > -math.inf:
-            yield WaitUntil(_after(self.not_before), what="the delivery window")
+            yield WaitUntil(
+                _after(self.not_before), what="the delivery window", wakes=self.not_before
+            )
         what = f"{self.lock or 'the machine'} to have {self.what}"
         for _ in range(LOCK_ROUNDS):
             if self.condition is not None:
@@ -350,6 +352,7 @@ class Dispatcher(TaskAgent):
             lambda w: w.machine_state(machine) in done,
             timeout=PROCESS_TIMEOUT.get(kind, 120.0),
             what=f"{machine} to finish {op}",
+            wakes=math.inf,  # a machine state: news
         )
         pieces = self.knowledge.pieces
         if world.machine_state(machine) == "BROKEN":
