@@ -13,8 +13,10 @@ import math
 from typing import Any
 
 import pytest
+from refbox_helpers import CYAN, MAGENTA, SHORT_GAME, WAIT, LineClient, running_refbox
 
 from sim_ctrl.agents import make_agent
+from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.client import sync_params
 from sim_ctrl.sim.config import RulesConfig
@@ -88,3 +90,47 @@ def test_the_sdk_says_how_long_an_agent_sleeps() -> None:
     assert sync_params(Sleeper(0.0)) == {}
     assert sync_params(Sleeper(12.5)) == {"sleep_until": 12.5}
     assert sync_params(Sleeper(math.inf)) == {"sleep_until": "news"}
+
+
+# ---- over TCP --------------------------------------------------------------------------
+def batches(client: LineClient) -> list[set[str]]:
+    """The methods of the messages before each step the client got."""
+    out: list[set[str]] = []
+    current: set[str] = set()
+    for message in list(client.messages):
+        method = message.get("method", "")
+        if method == "step":
+            out.append(current)
+            current = set()
+        else:
+            current.add(method or "response")
+    return out
+
+
+def test_a_client_asleep_until_news_gets_no_tick_only_step_and_is_not_waited_for() -> None:
+    with running_refbox(rules=SHORT_GAME) as box:
+        sleeper = box.client(CYAN)
+        sleeper.sync = lambda until=None: sleeper.send(  # type: ignore[method-assign]
+            msg.request(msg.SYNC, {"sleep_until": "news"})
+        )
+        sleeper.start_autosync()
+        awake = box.client(MAGENTA, autosync=True)
+        report = box.join(WAIT)
+    slept, woke = batches(sleeper), batches(awake)
+    assert len(woke) > SHORT_GAME["production_time"]  # a step every game second at least
+    # Only news wakes it: never a game_state alone, but for the end of the game.
+    assert all(methods != {"game_state"} for methods in slept[1:-1])
+    assert len(slept) < len(woke) / 2
+    assert report["agents"]["CYAN"]["skipped_steps"] == 0
+
+
+def test_sleep_until_must_be_a_game_time_or_news() -> None:
+    with running_refbox(rules=SHORT_GAME) as box:
+        cyan = box.client(CYAN)
+        box.client(MAGENTA, autosync=True)
+        cyan.next_step()
+        answer = cyan.call("sync", {"sleep_until": "later"})
+        assert answer["error"]["code"] == msg.INVALID_PARAMS
+        assert "sleep_until" in answer["error"]["message"]
+        cyan.start_autosync()
+        box.join(WAIT)

@@ -80,7 +80,9 @@ def run_game(
     except OSError as error:
         raise fail(EXIT_REFBOX, f"cannot reach the refbox at {host}:{port}: {error}") from error
     try:
-        status: dict[str, Any] = connection.call("hello", {"role": "controller", "key": key})
+        status: dict[str, Any] = connection.call(
+            "hello", {"role": "controller", "key": key, "follow": False}
+        )
         deadline = time.monotonic() + start_timeout
         while status["missing"] and time.monotonic() < deadline:
             time.sleep(POLL_SECONDS)

@@ -34,6 +34,7 @@ import asyncio
 import contextlib
 import hmac
 import logging
+import math
 import secrets
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -72,6 +73,19 @@ CHANGES_THE_GAME = frozenset(
 the same seed and the same agents give the same game whatever the timing."""
 
 
+def _end(done: asyncio.Future[None]) -> None:
+    if not done.done():
+        done.set_result(None)
+
+
+@dataclass(eq=False)
+class _Round:
+    """The clients a lockstep round still waits for; `done` when none is left."""
+
+    pending: set[Client]
+    done: asyncio.Future[None]
+
+
 @dataclass(eq=False)
 class Client:
     writer: asyncio.StreamWriter
@@ -83,8 +97,15 @@ class Client:
     team: Team | None = None
     robot: str = ""
     sync_until: float = -1.0
+    sleep_until: float = 0.0
+    """Game time before which the client asked to be left out of rounds that bring
+    its team only the periodic game_state (sync's sleep_until; inf: "news")."""
+    follow: bool = True
+    """A controller that follows the game (game_state, points); run-game does not."""
     awaiting_sync: bool = False
     synced: asyncio.Event = field(default_factory=asyncio.Event)
+    waited_in: _Round | None = None
+    """The lockstep round waiting for this client's sync, if any."""
     skipped_steps: int = 0
     missed: int = 0
     """Steps waited for in vain in a row (a sync resets it; other messages do not)."""
@@ -98,13 +119,13 @@ class Client:
     hello_timer: asyncio.TimerHandle | None = None
     accepted_at: float = 0.0
     """Event-loop time of the accept."""
+    outbox: list[bytes] = field(default_factory=list)
+    """Encoded messages not yet written: everything sent while the refbox runs
+    without waiting (a round's news and step, a batch of answers) goes out in
+    one write when it next waits (`flush`, scheduled by the first `send`)."""
 
     def send(self, message: dict[str, Any]) -> None:
         if self.closed:
-            return
-        if self.writer.transport.get_write_buffer_size() > MAX_WRITE_BUFFER:
-            log.warning("%s does not read its messages; dropping it", self.peer)
-            self.abort()
             return
         try:
             line = encode(message)
@@ -114,19 +135,49 @@ class Client:
             log.error("cannot encode a message for %s: %s", self.peer, error)
             request_id = message.get("id") if msg.valid_id(message.get("id")) else None
             line = encode(msg.error(request_id, msg.INTERNAL_ERROR, "internal error"))
-        self.writer.write(line)
+        self.send_encoded(line)
+
+    def send_encoded(self, data: bytes) -> None:
+        if self.closed:
+            return
+        if not self.outbox:
+            asyncio.get_running_loop().call_soon(self.flush)
+        self.outbox.append(data)
+
+    def flush(self) -> None:
+        if self.closed or not self.outbox:
+            self.outbox.clear()
+            return
+        if self.writer.transport.get_write_buffer_size() > MAX_WRITE_BUFFER:
+            log.warning("%s does not read its messages; dropping it", self.peer)
+            self.abort()
+            return
+        data = b"".join(self.outbox)
+        self.outbox.clear()
+        self.writer.write(data)
 
     def close(self) -> None:
         if not self.closed:
+            self.flush()
             self.closed = True
-            self.synced.set()
+            self.settle()
             if self.hello_timer is not None:
                 self.hello_timer.cancel()
             self.writer.close()
 
+    def settle(self) -> None:
+        """The client synced or is gone: its round need not wait for it."""
+        self.synced.set()
+        waited_in, self.waited_in = self.waited_in, None
+        if waited_in is not None:
+            waited_in.pending.discard(self)
+            if not waited_in.pending:
+                _end(waited_in.done)
+
     def abort(self) -> None:
         """Close now, discarding unsent output: a graceful close would wait for a
         client that does not read forever, and leak its socket."""
+        self.outbox.clear()
         self.close()
         self.writer.transport.abort()
 
@@ -295,12 +346,22 @@ class RefboxServer:
         count a skipped step for each due client that did not sync. Return
         whether anybody was waited for."""
         waiting = [c for c in due if not c.closed and not c.unresponsive]
-        if waiting:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(
-                    asyncio.gather(*(c.synced.wait() for c in waiting)),
-                    self.settings.step_timeout,
-                )
+        pending = {c for c in waiting if c.awaiting_sync}
+        if pending:
+            # One future per round (not a task per client): rounds are many and short.
+            assert self._loop is not None
+            round_ = _Round(pending, self._loop.create_future())
+            for client in pending:
+                client.waited_in = round_
+            timer = self._loop.call_later(self.settings.step_timeout, _end, round_.done)
+            try:
+                await round_.done
+            finally:
+                timer.cancel()
+                for client in round_.pending:
+                    client.waited_in = None
+        elif waiting:
+            await asyncio.sleep(0)  # all synced already: still let the loop run
         for client in due:
             if client.awaiting_sync and not client.closed:
                 client.awaiting_sync = False
@@ -396,16 +457,22 @@ class RefboxServer:
         due = []
         now = self.game.now
         for team in self.game.teams:
-            messages = self.game.collect_messages(team)
+            # Nothing while the team sleeps and only the game_state tick is new.
+            messages = self.game.collect_messages(team, self._sleep_until(team))
             if not messages:
                 continue
-            step = msg.notification(STEP, {"game_time": round(now, 3)})
+            step = encode(msg.notification(STEP, {"game_time": round(now, 3)}))
+            encoded = [encode(message) for message in messages]
             for client in self.clients:
                 if client.team is not team or client.closed:
                     continue
-                for message in self._visible(client, messages):
-                    client.send(message)
-                client.send(step)
+                if client.role == "robot":
+                    for message in self._visible(client, messages):
+                        client.send(message)
+                else:
+                    for data in encoded:
+                        client.send_encoded(data)
+                client.send_encoded(step)
                 if wait and now >= client.sync_until:
                     client.awaiting_sync = True
                     client.synced.clear()
@@ -413,10 +480,18 @@ class RefboxServer:
         self._tell_controllers()
         return due
 
+    def _sleep_until(self, team: Team) -> float:
+        """Until when `team` sleeps through game_state ticks: the earliest
+        sleep_until its open clients asked for with their last sync (0.0: awake),
+        as `Game.step_agents` does with an in-process agent's `sleep_until`."""
+        return min(
+            (c.sleep_until for c in self.clients if c.team is team and not c.closed), default=0.0
+        )
+
     def _tell_controllers(self) -> None:
         """Controllers (run-game, sim-ctrl watch) follow the public game: the game
         state once per game second or on change, and every point entry."""
-        watchers = [c for c in self.clients if c.role == "controller" and not c.closed]
+        watchers = [c for c in self.clients if c.role == "controller" and c.follow and not c.closed]
         if not watchers:
             return
         game = self.game
@@ -430,9 +505,10 @@ class RefboxServer:
             messages.append(
                 msg.notification(msg.GAME_STATE, game.referee.info(any_team, msg.GAME_STATE))
             )
+        encoded = [encode(message) for message in messages]
         for client in watchers:
-            for message in messages:
-                client.send(message)
+            for data in encoded:
+                client.send_encoded(data)
 
     @staticmethod
     def _visible(client: Client, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -454,6 +530,9 @@ class RefboxServer:
     async def _drain(client: Client) -> None:
         if client.closed:
             return
+        client.flush()
+        if not client.writer.transport.get_write_buffer_size():
+            return  # all written: no drain (and no wait_for task) needed
         with contextlib.suppress(ConnectionError, TimeoutError):
             await asyncio.wait_for(client.writer.drain(), 1.0)
 
@@ -635,6 +714,7 @@ class RefboxServer:
                 return refuse(msg.FORBIDDEN, "wrong controller key", close=True)
             client.role = role
             self._said_hello(client)
+            client.follow = params.get("follow", True) is not False
             client.send(msg.result(request_id, self._status()))
             return None
         if not isinstance(role, str) or role not in ("central", "robot"):
@@ -783,10 +863,16 @@ class RefboxServer:
         if until is not None and not is_number(until):
             self._refuse(client, request_id, msg.INVALID_PARAMS, "until must be a game time")
             return
+        sleep = params.get("sleep_until") if isinstance(params, dict) else None
+        if sleep is not None and sleep != "news" and not is_number(sleep):
+            text = 'sleep_until must be a game time or "news"'
+            client.send(msg.error(request_id, msg.INVALID_PARAMS, text))
+            return
         client.sync_until = float(until) if until is not None else -1.0
+        client.sleep_until = math.inf if sleep == "news" else float(sleep or 0.0)
         client.missed = 0
         client.awaiting_sync = False
-        client.synced.set()
+        client.settle()
         if request_id is not None:
             client.send(msg.result(request_id, {"game_time": round(self.game.now, 3)}))
 
