@@ -39,20 +39,22 @@ import traceback
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
-import jinja2
-import jsonschema
-import kubernetes_validate
-import kubernetes_validate.utils
 import yaml
-from referencing import Registry, Resource
 
 from sim_ctrl.config import KUBERNETES_VERSION
 from sim_ctrl.errors import TemplateError, UnknownTeamError
 from sim_ctrl.jobs.model import JobParams, TemplateParameter
 
+if TYPE_CHECKING:
+    import jinja2
+
 log = logging.getLogger(__name__)
+# jinja2, jsonschema, kubernetes_validate and referencing are imported where
+# templates are rendered and objects validated: together they cost about
+# 0.25 CPU s to import, and `sim-ctrl play` imports this module (through the
+# CLI) without rendering anything.
 
 PARAMETER_TEMPLATE = "game.yaml.j2"
 """The parameter template create-sim-job renders unless told otherwise (templates/README.md)."""
@@ -125,6 +127,8 @@ class TemplateRenderer:
         self.kubernetes_version = kubernetes_version
         # Jinja's default syntax settings (no trim_blocks), as rc11-sim-ctrl's
         # templates expect (templates/README.md: Jinja "in the default configuration").
+        import jinja2
+
         self.env = jinja2.Environment(
             loader=jinja2.FileSystemLoader(str(self.templates_dir)),
             undefined=jinja2.StrictUndefined,
@@ -293,6 +297,8 @@ class TemplateRenderer:
             checker = _validator(self.kubernetes_version, kind, obj["apiVersion"], what)
             shape = (checker.key, _shape(obj, checker.vocabulary))
             if shape not in _VALID_SHAPES:
+                import jsonschema.exceptions
+
                 error = jsonschema.exceptions.best_match(checker.validator.iter_errors(dict(obj)))
                 if error is not None:
                     path = ".".join(str(part) for part in error.path) or "(top level)"
@@ -370,6 +376,8 @@ class TemplateRenderer:
 
     # ---- Jinja and YAML, with errors that say where ------------------------------
     def _render(self, name: str, context: Mapping[str, Any]) -> str:
+        import jinja2  # imported by __init__ already: a dictionary lookup
+
         try:
             return self.env.get_template(name).render(dict(context))
         except jinja2.TemplateSyntaxError as error:
@@ -436,6 +444,9 @@ def _minor(version: str) -> tuple[int, ...]:
 @functools.cache
 def _schema_version(desired: str) -> str:
     """The newest schema set of kubernetes-validate not newer than `desired`."""
+    import kubernetes_validate
+    import kubernetes_validate.utils
+
     wanted = _minor(desired)
     versions = [v for v in kubernetes_validate.utils.all_versions() if _minor(v) <= wanted]
     if not versions or wanted > _minor(kubernetes_validate.latest_version()):
@@ -448,6 +459,8 @@ def _schema_version(desired: str) -> str:
 
 @functools.cache
 def _definitions(version: str) -> Any:
+    import kubernetes_validate.utils
+
     return kubernetes_validate.utils.schema_contents(
         f"kubernetes-json-schema/v{version}-local-strict/_definitions.json", version
     )
@@ -529,6 +542,10 @@ def _validator(desired: str, kind: str, api_version: str, what: str) -> _Checker
     strict=True)` builds it, but built once: that function reads the schema
     files (megabytes of JSON) on every call, far too slow for a tournament of
     hundreds of games."""
+    import jsonschema.validators
+    import kubernetes_validate.utils
+    from referencing import Registry, Resource
+
     version = _schema_version(desired)
     key = (version, kind, api_version)
     if key not in _VALIDATORS:

@@ -14,8 +14,6 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 DEFAULT_PORT = 4444
 """rc11-sim-ctrl's refbox service port."""
 DEFAULT_KEY = "randomkey"
@@ -104,6 +102,8 @@ class RefboxSettings:
         """
         values: dict[str, Any] = {}
         if config_file is not None:
+            import yaml  # only for a config file: rcll-agent and run-game import this module
+
             data = yaml.safe_load(config_file.read_text(encoding="utf-8")) or {}
             if not isinstance(data, dict):
                 raise ValueError(f"{config_file}: expected a mapping of settings")

@@ -1,0 +1,30 @@
+"""The game's processes do not import what they never use.
+
+Every tournament game starts four Python processes (rcll-refbox, run-game and
+an rcll-agent per team), and `sim-ctrl play` is the quick way to play one:
+importing template rendering (jinja2), schema validation (jsonschema,
+kubernetes-validate) or the heavy clients in them costs CPU on every game.
+Measure with `python -X importtime -c "import sim_ctrl.cli.refbox"`.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("jinja2", "jsonschema", "kubernetes_validate", "docker", "kubernetes", "pymongo")
+
+
+@pytest.mark.parametrize(
+    "module",
+    ["sim_ctrl.cli.refbox", "sim_ctrl.cli.rungame", "sim_ctrl.cli.agent", "sim_ctrl.cli.main"],
+)
+def test_game_processes_do_not_import_heavy_modules(module: str) -> None:
+    # sim_ctrl.cli.main is `sim-ctrl play` (and every other sim-ctrl command).
+    check = f"import sys, {module}; print(' '.join(m for m in {HEAVY!r} if m in sys.modules))"
+    loaded = subprocess.run(
+        [sys.executable, "-c", check], capture_output=True, text=True, check=True
+    ).stdout.split()
+    assert loaded == [], f"importing {module} loads {', '.join(loaded)}: import them lazily"
