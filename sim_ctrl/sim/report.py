@@ -106,12 +106,58 @@ def _validator() -> Any:
     return jsonschema.Draft202012Validator(report_schema())
 
 
+@lru_cache(maxsize=1)
+def _events_check() -> Any:
+    """A check of the event log as strict as the schema's, when the schema's
+    `events` is the simple shape it is written with (items: objects with a
+    `t` >= 0 and a `type` from a list); None otherwise. Passing it means the
+    log is valid; failing it sends the whole report through jsonschema, so
+    the error message is jsonschema's either way."""
+    events = dict(report_schema()["properties"]["events"])
+    events.pop("description", None)
+    items = events.get("items") or {}
+    props = items.get("properties") or {}
+    simple = (
+        events.keys() == {"type", "items"}
+        and events["type"] == "array"
+        and items.keys() == {"type", "required", "properties"}
+        and items["type"] == "object"
+        and items["required"] == ["t", "type"]
+        and props.get("t") == {"type": "number", "minimum": 0}
+        and props.keys() == {"t", "type"}
+        and set(props["type"]) == {"enum"}
+    )
+    if not simple:
+        return None
+    kinds = frozenset(k for k in props["type"]["enum"] if isinstance(k, str))
+
+    def check(log: list[Any]) -> bool:
+        for event in log:
+            if not isinstance(event, dict):
+                return False
+            t = event.get("t")
+            if isinstance(t, bool) or not isinstance(t, int | float) or not t >= 0:
+                return False
+            kind = event.get("type")
+            if not isinstance(kind, str) or kind not in kinds:
+                return False
+        return True
+
+    return check
+
+
 def validate_report(report: dict[str, Any]) -> None:
     """Check a report against the schema.
 
     Raises:
         ValueError: the report does not match; the message says where.
     """
+    events = report.get("events") if isinstance(report, dict) else None
+    fast = _events_check()
+    if fast is not None and isinstance(events, list) and fast(events):
+        # The event log is most of a report (and of its validation time): the
+        # rest goes through jsonschema, the log through an equivalent loop.
+        report = {**report, "events": []}
     errors = sorted(_validator().iter_errors(report), key=lambda e: list(e.absolute_path))
     if errors:
         first = errors[0]
