@@ -37,7 +37,7 @@ GAMES = [
     (15, "pddl", "greedy"),
 ]
 OVER_TCP = (12, "greedy", "pddl")
-REGENERATE = "regenerate with `.venv/bin/python tests/test_golden.py --regenerate` (see its docstring)"
+REGENERATE = "regenerate: `.venv/bin/python tests/test_golden.py --regenerate` (see its docstring)"
 
 
 def fingerprint(report: dict[str, Any]) -> dict[str, Any]:

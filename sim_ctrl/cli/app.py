@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import sys
 from collections.abc import Callable, Sequence
 from typing import Annotated, Any, TypeVar
 
@@ -195,4 +196,10 @@ def command_app(function: Callable[..., Any], name: str) -> App:
 def run(app: typer.Typer, name: str, level: int = logging.WARNING) -> None:
     """Run a console script's app: logging as `NAME LEVEL: message` on stderr."""
     logging.basicConfig(level=level, format=f"{name} %(levelname)s: %(message)s")
+    commands = app.registered_commands
+    if len(commands) == 1 and not app.registered_groups and commands[0].callback is not None:
+        from sim_ctrl.cli.fastpath import run_plain  # a game's plain command lines
+
+        if run_plain(commands[0].callback, sys.argv[1:]):
+            return
     app(prog_name=name)

@@ -1,0 +1,189 @@
+"""A fast path for the console scripts a game starts: plain command lines skip typer.
+
+typer 0.29 coerces every parameter through pydantic: about 0.2 CPU s per
+process start, and every tournament game starts four such processes
+(rcll-refbox, run-game and one rcll-agent per team) with command lines of
+plain `--option value` pairs. `run_plain(function, argv)` parses exactly
+that kind of command line for a command whose parameters are all plain
+typer options or arguments (str, int, float or Path, maybe None-able, no
+callbacks, ranges or other checks), with their environment variables, and
+calls the function. Whenever anything else is on the command line (`-h`,
+`--version`, `--quiet`, an unknown option, a value that does not convert, a
+repeated option, shell completion) or in the signature, it returns False
+without running anything, and typer handles it as always. Called by
+`sim_ctrl.cli.app.run`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import sys
+import types
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from typer.models import ArgumentInfo, OptionInfo
+
+_PLAIN_TYPES: dict[Any, Callable[[str], Any]] = {str: str, int: int, float: float, Path: Path}
+_COSMETIC = frozenset(
+    {
+        "default",
+        "param_decls",
+        "metavar",
+        "envvar",
+        "autocompletion",
+        "shell_complete",
+        "show_default",
+        "show_choices",
+        "show_envvar",
+        "help",
+        "hidden",
+        "rich_help_panel",
+    }
+)
+"""ParameterInfo attributes that do not change how a value is parsed."""
+
+
+@dataclass(frozen=True)
+class _Param:
+    name: str
+    convert: Callable[[str], Any]
+    option: bool
+    names: tuple[str, ...]
+    envvars: tuple[str, ...]
+    default: Any
+    required: bool
+    multiple: bool = False
+    """A repeatable option (`list[str] | None`): every occurrence, in order."""
+
+
+def _plain_type(annotation: Any) -> Callable[[str], Any] | None:
+    """The conversion of a plain type, maybe None-able; a list of str gives `list`."""
+    if annotation == list[str] or annotation == list[str] | None:
+        return list
+    if annotation in _PLAIN_TYPES:
+        return _PLAIN_TYPES[annotation]
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(args) == 1 and args[0] in _PLAIN_TYPES:
+            return _PLAIN_TYPES[args[0]]
+    return None
+
+
+def _params(function: Callable[..., Any]) -> list[_Param] | None:
+    """The parameters, if every one is plain; None otherwise."""
+    try:
+        hints = typing.get_type_hints(inspect.unwrap(function), include_extras=True)
+        signature = inspect.signature(function)
+    except (NameError, TypeError, ValueError):
+        return None
+    fresh = {OptionInfo: vars(typer.Option()), ArgumentInfo: vars(typer.Argument())}
+    params = []
+    for name, parameter in signature.parameters.items():
+        annotation = hints.get(name)
+        if typing.get_origin(annotation) is not Annotated:
+            return None
+        base, *extras = typing.get_args(annotation)
+        infos = [e for e in extras if isinstance(e, OptionInfo | ArgumentInfo)]
+        convert = _plain_type(base)
+        if len(infos) != 1 or convert is None:
+            return None
+        info = infos[0]
+        reference = fresh[type(info)]
+        if any(v != reference.get(k) for k, v in vars(info).items() if k not in _COSMETIC):
+            return None  # a callback, a range, a file check...: typer's job
+        option = isinstance(info, OptionInfo)
+        names = tuple(info.param_decls or ()) or (f"--{name.replace('_', '-')}",)
+        if option and any(not n.startswith("-") or "/" in n for n in names):
+            return None
+        envvar = info.envvar
+        envvars = (envvar,) if isinstance(envvar, str) else tuple(envvar or ())
+        required = parameter.default is inspect.Parameter.empty
+        multiple = convert is list
+        if multiple and (not option or envvars or parameter.default is not None):
+            return None
+        params.append(
+            _Param(name, convert, option, names, envvars, parameter.default, required, multiple)
+        )
+    return params
+
+
+def _parse(params: list[_Param], argv: list[str]) -> dict[str, Any] | None:
+    by_name = {n: p for p in params if p.option for n in p.names}
+    positional = [p for p in params if not p.option]
+    given: dict[str, str] = {}
+    repeated: dict[str, list[str]] = {}
+    loose: list[str] = []
+    tokens = iter(argv)
+    for token in tokens:
+        if not token.startswith("-") or token == "-":
+            loose.append(token)
+            continue
+        name, equals, value = token.partition("=")
+        param = by_name.get(name)
+        if param is None or param.name in given:
+            return None  # --help, --version, --quiet, unknown or repeated
+        if not equals:
+            value = next(tokens, None)  # type: ignore[assignment]
+            if value is None:
+                return None
+        if param.multiple:
+            repeated.setdefault(param.name, []).append(value)
+        else:
+            given[param.name] = value
+    if len(loose) != len(positional):
+        return None
+    given.update({p.name: value for p, value in zip(positional, loose, strict=True)})
+    kwargs: dict[str, Any] = {}
+    for param in params:
+        if param.multiple:
+            kwargs[param.name] = repeated.get(param.name)
+            continue
+        raw = given.get(param.name)
+        if raw is None:
+            raw = next((os.environ[e] for e in param.envvars if os.environ.get(e)), None)
+        if raw is None:
+            if param.required:
+                return None
+            kwargs[param.name] = param.default
+            continue
+        try:
+            kwargs[param.name] = param.convert(raw)
+        except ValueError:
+            return None  # typer says what is wrong with it
+    return kwargs
+
+
+def run_plain(function: Callable[..., Any], argv: list[str]) -> bool:
+    """Run `function` with `argv` parsed as typer would, if the command line is
+    plain (see the module docstring); exits like typer's standalone mode.
+
+    Returns:
+        False, without running anything, when typer has to handle it.
+    """
+    if any(key.startswith("_") and key.endswith("_COMPLETE") for key in os.environ):
+        return False  # shell completion
+    params = _params(function)
+    kwargs = None if params is None else _parse(params, argv)
+    if kwargs is None:
+        return False
+    try:
+        function(**kwargs)
+    except typer.Exit as done:
+        sys.exit(done.exit_code)
+    except typer.Abort:
+        typer.echo("Aborted!", err=True)
+        sys.exit(1)
+    except Exception as error:
+        show = getattr(error, "show", None)  # a click exception: as click prints it
+        code = getattr(error, "exit_code", None)
+        if callable(show) and isinstance(code, int):
+            show()
+            sys.exit(code)
+        raise
+    return True
