@@ -12,7 +12,12 @@ games as game.yaml.j2 renders them):
    total against the goal (<= 1.0 s per game);
 2. a mixed tournament of the reference agents (greedy, pddl, idle), every
    pairing with both colours, with `--parallel 2`: games per wall hour (goal
-   >= 5,000 on a 2-core machine) and the same CPU table.
+   >= 5,000 on a 2-core machine) and the same CPU table;
+3. lockstep over TCP against in process, greedy vs greedy, the same seeds
+   interleaved: the wall time of the game itself (a controller connection
+   starts it once both agents are connected and waits for game_over; process
+   start-up is not counted) against `Game.play()`, and their ratio (goal
+   <= 1.5), with the in-process CPU seconds per game (goal <= 0.1).
 
 CPU is measured, not wall time, because the machine may be shared: each
 container's command runs under a small wrapper (this file, run with
@@ -42,6 +47,8 @@ from typing import Any
 
 GOAL_CPU_PER_GAME = 1.0
 GOAL_GAMES_PER_HOUR = 5000.0
+GOAL_TCP_RATIO = 1.5
+GOAL_IN_PROCESS_CPU = 0.1
 USAGE_ENV = "SIM_CTRL_BENCH_USAGE"
 
 
@@ -201,6 +208,63 @@ def cpu_table(run: Run) -> float:
     return total
 
 
+def tcp_game(seed: int) -> float:
+    """Wall seconds of one lockstep greedy-vs-greedy game over TCP, start to game_over."""
+    import socket
+    import subprocess
+
+    from sim_ctrl.protocol.client import Connection
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    bin_dir = Path(sys.executable).parent
+    refbox = [str(bin_dir / "rcll-refbox"), "--team-cyan", "A", "--key-cyan", "ka"]
+    refbox += ["--team-magenta", "B", "--key-magenta", "kb", "--seed", str(seed)]
+    refbox += ["--port", str(port), "--start", "manual", "--control-key", "bench"]
+    agent = [str(bin_dir / "rcll-agent"), "greedy", "--port", str(port)]
+    agents = [
+        [*agent, "--team", team, "--color", color, "--key", key]
+        for team, color, key in (("A", "CYAN", "ka"), ("B", "MAGENTA", "kb"))
+    ]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    processes = [subprocess.Popen(refbox, **quiet)]  # type: ignore[call-overload]
+    try:
+        connection = Connection("127.0.0.1", port, 30.0)
+        status = connection.call("hello", {"role": "controller", "key": "bench", "follow": False})
+        processes += [subprocess.Popen(a, **quiet) for a in agents]  # type: ignore[call-overload]
+        while status["missing"]:
+            time.sleep(0.01)
+            status = connection.call("status")
+        start = time.perf_counter()
+        connection.call("start_game")
+        while True:
+            message = connection.receive(timeout=120.0)
+            if message is None or message.get("method") == "game_over":
+                break
+        wall = time.perf_counter() - start
+        connection.close()
+    finally:
+        for process in processes:
+            process.wait(timeout=30)
+    return wall
+
+
+def in_process_game(seed: int) -> tuple[float, float]:
+    """Wall and CPU seconds of `Game.play()` for greedy vs greedy."""
+    from sim_ctrl.agents import make_agent
+    from sim_ctrl.sim.game import Game, TeamSetup
+
+    game = Game(
+        seed,
+        TeamSetup("A", make_agent("greedy"), agent_name="A"),
+        TeamSetup("B", make_agent("greedy"), agent_name="B"),
+    )
+    wall, cpu = time.perf_counter(), cpu_self()
+    game.play()
+    return time.perf_counter() - wall, cpu_self() - cpu
+
+
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--wrap":
         return wrap(sys.argv[2:])
@@ -211,6 +275,7 @@ def main() -> int:
     )
     parser.add_argument("--parallel", type=int, default=2, help="--parallel of 2.")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--tcp-seeds", type=int, default=5, help="seeds of 3.")
     args = parser.parse_args()
 
     met = True
@@ -236,6 +301,30 @@ def main() -> int:
         total = cpu_table(run)
         print(f"   CPU per game {total:.3f} s; {3600 / total:.0f} games per CPU hour")
         met = met and rate >= GOAL_GAMES_PER_HOUR and not run.failures
+    if args.tcp_seeds > 0:
+        in_process_game(args.seed)  # warm up: imports, caches
+        local, cpu, tcp, tcp_cpu = [], [], [], []
+        for seed in range(args.seed, args.seed + args.tcp_seeds):
+            wall, seconds = in_process_game(seed)
+            local.append(wall)
+            cpu.append(seconds)
+            children = cpu_children()
+            tcp.append(tcp_game(seed))
+            tcp_cpu.append(cpu_children() - children)
+        ratio = statistics.median(tcp) / statistics.median(local)
+        print(
+            f"\n3. greedy vs greedy, {args.tcp_seeds} seeds: lockstep over TCP "
+            f"{statistics.median(tcp):.3f} s, in process {statistics.median(local):.3f} s "
+            f"(medians of the game's wall time): ratio {ratio:.2f} (goal <= {GOAL_TCP_RATIO})"
+        )
+        print(
+            f"   in process: {statistics.median(cpu):.3f} CPU s per game "
+            f"(goal <= {GOAL_IN_PROCESS_CPU}); over TCP {statistics.median(tcp_cpu):.3f} CPU s "
+            "(refbox + 2 agents, with their start-up)"
+        )
+        if statistics.median(local) > 2 * statistics.median(cpu):
+            print("   (the in-process wall time is over twice its CPU time: a busy machine)")
+        met = met and ratio <= GOAL_TCP_RATIO and statistics.median(cpu) <= GOAL_IN_PROCESS_CPU
     print(f"\nRESULT: goals {'met' if met else 'NOT met'}")
     return 0 if met else 1
 

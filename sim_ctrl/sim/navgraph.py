@@ -128,6 +128,8 @@ class NavGraph:
                 raise NavGraphError(f"duplicate navgraph node {node.name!r}")
             self.nodes[node.name] = node
         self._adj: dict[str, dict[str, float]] = {name: {} for name in self.nodes}
+        self._paths: dict[tuple[str, str], Path] = {}
+        """search_path's answers: robots drive the same few routes all game."""
         for a, b, cost in edges:
             self._check(a)
             self._check(b)
@@ -241,6 +243,14 @@ class NavGraph:
         Raises:
             NavGraphError: For an unknown node or when no path exists.
         """
+        known = self._paths.get((start, goal))
+        if known is not None:
+            return known  # the graph never changes, and the search is deterministic
+        path = self._a_star(start, goal)
+        self._paths[(start, goal)] = path
+        return path
+
+    def _a_star(self, start: str, goal: str) -> Path:
         self._check(start)
         goal_node = self._check(goal)
         gx, gy = goal_node.x, goal_node.y

@@ -18,11 +18,12 @@ module's.
 from __future__ import annotations
 
 import difflib
+import functools
 import logging
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Literal, NoReturn
+from typing import Any, Literal, NoReturn
 
 from sim_ctrl.protocol.vocabulary import MachineSide, ShelfSpot, Team
 
@@ -241,6 +242,20 @@ def parse_and_validate(text: str) -> SkillCall:
         SkillArgumentError: See `parse_skill` and `validate_skill`.
         SkillError: `text` is not a string.
     """
+    if isinstance(text, str):
+        return _parse_and_validate_text(text)
+    return _parse_and_validate(text)
+
+
+@functools.lru_cache(maxsize=1024)
+def _parse_and_validate_text(text: str) -> SkillCall:
+    """`parse_and_validate` of a string, remembered: agents send the same few
+    hundred skill strings over and over (only valid ones are kept; a
+    `SkillCall` is immutable)."""
+    return _parse_and_validate(text)
+
+
+def _parse_and_validate(text: Any) -> SkillCall:
     try:
         return validate_skill(parse_skill(text))
     except SkillError as err:
