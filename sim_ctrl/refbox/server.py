@@ -56,6 +56,8 @@ HELLO = "hello"
 STEP = "step"
 GAME_OVER = "game_over"
 POINTS = "points"
+LAST_SYNC_SECONDS = 0.5
+"""Wall seconds the refbox waits at most for the answers to the game's last step."""
 MAX_WRITE_BUFFER = 16 * 1024 * 1024
 """A client that lets this much output pile up unread is dropped (bytes)."""
 READ_CHUNK = 64 * 1024
@@ -251,7 +253,9 @@ class RefboxServer:
                 await self._run_lockstep()
             else:
                 await self._run_realtime()
-            self._flush(wait=False)
+            due = self._flush(wait=self.settings.time_mode == "lockstep")
+            if due:
+                await self._last_syncs(due)
             report = self._finish()
         finally:
             server.close()
@@ -348,18 +352,7 @@ class RefboxServer:
         waiting = [c for c in due if not c.closed and not c.unresponsive]
         pending = {c for c in waiting if c.awaiting_sync}
         if pending:
-            # One future per round (not a task per client): rounds are many and short.
-            assert self._loop is not None
-            round_ = _Round(pending, self._loop.create_future())
-            for client in pending:
-                client.waited_in = round_
-            timer = self._loop.call_later(self.settings.step_timeout, _end, round_.done)
-            try:
-                await round_.done
-            finally:
-                timer.cancel()
-                for client in round_.pending:
-                    client.waited_in = None
+            await self._wait_round(pending, self.settings.step_timeout)
         elif waiting:
             await asyncio.sleep(0)  # all synced already: still let the loop run
         for client in due:
@@ -369,6 +362,31 @@ class RefboxServer:
                 if client in waiting:
                     self._missed(client)
         return bool(waiting)
+
+    async def _wait_round(self, pending: set[Client], seconds: float) -> None:
+        """Wait until every client in `pending` synced (or closed), at most `seconds`.
+        One future per round, not a task per client: rounds are many and short."""
+        assert self._loop is not None
+        round_ = _Round(pending, self._loop.create_future())
+        for client in pending:
+            client.waited_in = round_
+        timer = self._loop.call_later(seconds, _end, round_.done)
+        try:
+            await round_.done
+        finally:
+            timer.cancel()
+            for client in round_.pending:
+                client.waited_in = None
+
+    async def _last_syncs(self, due: list[Client]) -> None:
+        """Give the clients a moment to answer the last step (the game is over,
+        nothing is counted): a connection closed before its sync was read
+        would be reset, and the client could lose the last messages."""
+        pending = {c for c in due if c.awaiting_sync and not c.closed and not c.unresponsive}
+        if pending:
+            await self._wait_round(pending, min(self.settings.step_timeout, LAST_SYNC_SECONDS))
+        for client in due:
+            client.awaiting_sync = False
 
     def _missed(self, client: Client) -> None:
         """A step was waited for in vain: after max_skipped_steps in a row (a sync
@@ -532,7 +550,11 @@ class RefboxServer:
             return
         client.flush()
         if not client.writer.transport.get_write_buffer_size():
-            return  # all written: no drain (and no wait_for task) needed
+            # All written: no drain (and no wait_for task), but still let the loop
+            # run once, so that what the client sent meanwhile is read before a
+            # close (closing with unread input resets the connection).
+            await asyncio.sleep(0)
+            return
         with contextlib.suppress(ConnectionError, TimeoutError):
             await asyncio.wait_for(client.writer.drain(), 1.0)
 
