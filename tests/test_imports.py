@@ -14,7 +14,7 @@ import sys
 
 import pytest
 
-HEAVY = ("jinja2", "jsonschema", "kubernetes_validate", "docker", "kubernetes", "pymongo")
+HEAVY = ("jinja2", "jsonschema", "kubernetes_validate", "numpy", "docker", "kubernetes", "pymongo")
 
 
 @pytest.mark.parametrize(

@@ -32,7 +32,6 @@ from sim_ctrl.config import RATING_BOOTSTRAP_SAMPLES
 from sim_ctrl.errors import PermanentError, StoreError
 from sim_ctrl.jobs.model import Job, JobState
 from sim_ctrl.results import format as fmt
-from sim_ctrl.results.ratings import from_rows, rate, text_lines
 from sim_ctrl.results.standings import Results, result_problem, summary, tournament_results
 from sim_ctrl.sim.report import summary_lines, validate_report
 from sim_ctrl.store.base import JobStore, open_store
@@ -176,6 +175,9 @@ def print_results(
             )
         except ValueError as error:
             _usage_error(command, str(error))
+    # numpy (ratings) is imported here, not with the CLI: `sim-ctrl play` never rates.
+    from sim_ctrl.results.ratings import from_rows, rate, text_lines
+
     rated = rate(from_rows(results.games), team or None, samples=bootstrap) if ratings else None
     if html is not None:
         from sim_ctrl.cli.view import write_tournament_site

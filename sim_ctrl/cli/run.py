@@ -204,7 +204,8 @@ def run_sim_jobs(
         str | None,
         typer.Option(
             envvar=ENV_WORKER,
-            help="This runner's name in the store (default: HOST-PID).", show_default=False
+            help="This runner's name in the store (default: HOST-PID).",
+            show_default=False,
         ),
     ] = None,
     kube_context: Annotated[

@@ -110,9 +110,7 @@ class JobStore(abc.ABC):
         return result
 
     @abc.abstractmethod
-    def _stored_summaries(
-        self, tournament: str
-    ) -> dict[str, tuple[str, Mapping[str, Any] | None]]:
+    def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Mapping[str, Any] | None]]:
         """Every completed job of a tournament, by name: (its claim token, the
         summary stored with that token or None). `summaries` reads the report
         of a job without one (and skips a completed job with no report)."""
