@@ -164,7 +164,8 @@ def run_plain(function: Callable[..., Any], argv: list[str]) -> bool:
     plain (see the module docstring); exits like typer's standalone mode.
 
     Returns:
-        False, without running anything, when typer has to handle it.
+        False when typer has to handle it: nothing was run, or the command
+        raised a usage error (typer runs it again and says what is wrong).
     """
     if any(key.startswith("_") and key.endswith("_COMPLETE") for key in os.environ):
         return False  # shell completion
@@ -180,7 +181,12 @@ def run_plain(function: Callable[..., Any], argv: list[str]) -> bool:
         typer.echo("Aborted!", err=True)
         sys.exit(1)
     except Exception as error:
-        show = getattr(error, "show", None)  # a click exception: as click prints it
+        if any(kind.__name__ == "UsageError" for kind in type(error).__mro__):
+            # A bad parameter the command found itself (commands check their
+            # parameters before doing anything): typer runs it again and words
+            # the error as every command does.
+            return False
+        show = getattr(error, "show", None)  # another click exception: as click prints it
         code = getattr(error, "exit_code", None)
         if callable(show) and isinstance(code, int):
             show()

@@ -49,6 +49,11 @@ from sim_ctrl.refbox.settings import RefboxSettings
 from sim_ctrl.refbox.team_channel import TeamChannel, TeamChannelError
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.sim.report import build_report
+
+_ = build_report  # Game.report imports it at the end of the game, when a flood of
+# connections may hold every file descriptor (a fast game leaves them little time
+# to time out): imported here, it needs none then.
 
 log = logging.getLogger(__name__)
 
