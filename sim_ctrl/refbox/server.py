@@ -486,10 +486,12 @@ class RefboxServer:
                 continue
             step = encode(msg.notification(STEP, {"game_time": round(now, 3)}))
             encoded = [encode(message) for message in messages]
+            # Encoded once for all, unless some client hears only part of it.
+            mixed = any(m.get("method") == msg.TEAM_MESSAGE for m in messages)
             for client in self.clients:
                 if client.team is not team or client.closed:
                     continue
-                if client.role == "robot":
+                if client.role == "robot" or mixed:
                     for message in self._visible(client, messages):
                         client.send(message)
                 else:
