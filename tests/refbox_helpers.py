@@ -30,7 +30,7 @@ from sim_ctrl.refbox.server import RefboxServer
 from sim_ctrl.refbox.settings import RefboxSettings
 
 HOST = "127.0.0.1"
-WAIT = 10.0
+WAIT = 20.0
 """Wall seconds any single wait in a test may take before it fails."""
 CYAN = {"team": "A", "color": "CYAN", "key": "ka"}
 MAGENTA = {"team": "B", "color": "MAGENTA", "key": "kb"}

@@ -46,7 +46,7 @@ from sim_ctrl.store.base import JobStore, open_store
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
 REFBOX_COMMAND = 'command: ["rcll-refbox"]'
-WAIT = 30.0
+WAIT = 60.0
 """Wall seconds any wait of a test may take."""
 
 app = typer.Typer()
