@@ -784,3 +784,16 @@ def test_an_sqlite_report_changed_behind_the_store_loses_its_summary(tmp_path: P
     assert "not JSON" in str(summaries["a"])  # the store's unreadable-report stand-in
     assert summaries["b"]["total-points"] == [40, 5]
     store.close()
+
+
+def test_brief_summaries_leave_out_the_entry_lists(store: JobStore) -> None:
+    from sim_ctrl.store.summary import DETAILS, summarize
+
+    store.add_jobs([make_job("a")])
+    got = claim(store, T0)
+    assert got is not None
+    store.complete("a", got.token, small_report(), now=T0 + 1)
+    full = summarize(small_report())
+    brief = store.summaries("T", brief=True)["a"]
+    assert brief == {k: v for k, v in full.items() if k not in DETAILS}
+    assert store.summaries("T")["a"] == full

@@ -555,7 +555,7 @@ def tournament_results(
             jobs = store.list_jobs(tournament)
     # The report summaries hold every field the standings read (sim_ctrl.store.summary);
     # only the full schema check needs the whole reports.
-    reports = store.reports(tournament) if validate else store.summaries(tournament)
+    reports = store.reports(tournament) if validate else store.summaries(tournament, brief=True)
     results = collect(jobs, reports, teams, full=validate)
     results.tournament = tournament
     results.teams = teams

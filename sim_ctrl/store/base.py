@@ -73,7 +73,7 @@ class JobStore(abc.ABC):
     def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
         """All reports of a tournament, by job name."""
 
-    def summaries(self, tournament: str) -> dict[str, dict[str, Any]]:
+    def summaries(self, tournament: str, *, brief: bool = False) -> dict[str, dict[str, Any]]:
         """The report summary (`sim_ctrl.store.summary.summarize`) of every
         completed job of a tournament, by job name: what print-results reads
         instead of the whole reports.
@@ -81,7 +81,9 @@ class JobStore(abc.ABC):
         A job completed before summaries existed (or with an older summary
         layout) gets its summary computed from its report now and stored with
         it; when storing fails (a read-only store) the summary is still
-        returned and the failure logged.
+        returned and the failure logged. With `brief` the stored summaries come
+        without their per-entry lists (`summary.DETAILS`: point entries, orders,
+        deliveries), which the standings do not read.
 
         Raises:
             StoreError: reading failed.
@@ -91,7 +93,7 @@ class JobStore(abc.ABC):
 
         result: dict[str, dict[str, Any]] = {}
         backfill: dict[str, tuple[str, dict[str, Any]]] = {}
-        for name, (token, summary) in self._stored_summaries(tournament).items():
+        for name, (token, summary) in self._stored_summaries(tournament, brief).items():
             if is_current(summary):
                 assert summary is not None
                 result[name] = dict(summary)
@@ -110,10 +112,13 @@ class JobStore(abc.ABC):
         return result
 
     @abc.abstractmethod
-    def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Mapping[str, Any] | None]]:
+    def _stored_summaries(
+        self, tournament: str, brief: bool = False
+    ) -> dict[str, tuple[str, Mapping[str, Any] | None]]:
         """Every completed job of a tournament, by name: (its claim token, the
         summary stored with that token or None). `summaries` reads the report
-        of a job without one (and skips a completed job with no report)."""
+        of a job without one (and skips a completed job with no report).
+        `brief`: leave out the `summary.DETAILS` fields (a store may ignore it)."""
 
     @abc.abstractmethod
     def _save_summaries(self, summaries: Mapping[str, tuple[str, dict[str, Any]]]) -> None:

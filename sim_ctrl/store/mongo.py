@@ -55,7 +55,7 @@ from sim_ctrl.store.records import (
     JobState,
     read_report,
 )
-from sim_ctrl.store.summary import summarize
+from sim_ctrl.store.summary import DETAILS, summarize
 
 log = logging.getLogger(__name__)
 
@@ -272,12 +272,17 @@ class MongoJobStore(JobStore):
             if tokens.get(doc["name"]) == doc["token"]
         }
 
-    def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Any]]:
+    def _stored_summaries(self, tournament: str, brief: bool = False) -> dict[str, tuple[str, Any]]:
         with self._errors("read"):
             tokens = self._completed_tokens({"tournament": tournament})
             docs = list(
                 self._reports.find(
-                    {"tournament": tournament}, {"_id": False, "report": False}
+                    {"tournament": tournament},
+                    {
+                        "_id": False,
+                        "report": False,
+                        **({f"summary.{key}": False for key in DETAILS} if brief else {}),
+                    },
                 ).sort("name", 1)
             )
         return {

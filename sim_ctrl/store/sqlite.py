@@ -43,7 +43,7 @@ from typing import Any
 from sim_ctrl.errors import BadStoreUrlError, StoreError, StoreGoneError
 from sim_ctrl.store.base import DuplicateJobError, JobStore
 from sim_ctrl.store.records import Claim, Failure, Job, JobParams, JobState, read_report
-from sim_ctrl.store.summary import summarize
+from sim_ctrl.store.summary import DETAILS, summarize
 
 log = logging.getLogger(__name__)
 
@@ -419,13 +419,19 @@ class SqliteJobStore(JobStore):
             ).fetchall()
         return {row["name"]: read_report(row["report"]) for row in rows}
 
-    def _stored_summaries(self, tournament: str) -> dict[str, tuple[str, Any]]:
+    def _stored_summaries(self, tournament: str, brief: bool = False) -> dict[str, tuple[str, Any]]:
         # From the jobs and summaries tables only: the reports table's rows are
         # large, and touching 2,000 of them costs more than the rest of print-results.
+        # json_remove (SQLite's JSON1, built in since 3.38) drops the lists in C
+        column = (
+            "json_remove(s.summary, " + ", ".join(f"'$.{k}'" for k in DETAILS) + ")"
+            if brief
+            else "s.summary"
+        )
         with self._read("read") as conn:
             rows = conn.execute(
-                "SELECT j.name, j.claim_token, s.summary FROM jobs j LEFT JOIN summaries s "
-                "ON s.name = j.name AND s.token = j.claim_token "
+                f"SELECT j.name, j.claim_token, {column} AS summary FROM jobs j "
+                "LEFT JOIN summaries s ON s.name = j.name AND s.token = j.claim_token "
                 "WHERE j.tournament = ? AND j.status = 'completed' ORDER BY j.name",
                 (tournament,),
             ).fetchall()

@@ -33,6 +33,8 @@ COPIED = ("seed", "teams", "total-points", "game-points", "winner", "overtime", 
 """Report fields copied into the summary unchanged."""
 
 COLOURS = ("CYAN", "MAGENTA")
+DETAILS = ("points", "orders", "deliveries")
+"""The per-entry fields, left out of `JobStore.summaries(..., brief=True)`."""
 
 
 def summarize(report: Any) -> dict[str, Any]:
