@@ -108,9 +108,10 @@ def test_without_the_controller_key_run_game_cannot_start_the_game() -> None:
 
 # ---- the game timeout ------------------------------------------------------------------
 def test_the_game_timeout_is_enforced_while_the_refbox_is_silent() -> None:
-    # A full game takes seconds of wall time; run-game hears nothing until
-    # game_over and must give up at --game-timeout, not wait for it.
-    with running_refbox(start="manual") as box:
+    # run-game hears nothing until game_over and must give up at --game-timeout,
+    # not wait for it. The game runs in realtime (900 game s in 3 wall s): a
+    # lockstep game of sleeping agents can end before run-game has even started.
+    with running_refbox(start="manual", time_mode="realtime", time_scale=300.0) as box:
         box.agent("greedy", CYAN)
         box.agent("idle", MAGENTA)
         started = time.monotonic()
