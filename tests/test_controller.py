@@ -89,6 +89,12 @@ def short_game(container: dict[str, Any]) -> None:
     container["args"] = [*container.get("args", []), *(f"--rule={r}" for r in SHORT_RULES)]
 
 
+def realtime_game(container: dict[str, Any]) -> None:
+    """A realtime game of 15 minutes: it cannot end on its own during a test (a whole
+    lockstep game may take well under a second)."""
+    container["args"] = [*container.get("args", []), "--time-mode", "realtime"]
+
+
 def crashing_refbox(container: dict[str, Any]) -> None:
     container["args"] = ["--time-mode", "bogus"]  # rcll-refbox refuses it and exits 2
 
@@ -234,7 +240,7 @@ def test_a_crashed_refbox_fails_the_try_at_once_with_its_output(store: JobStore)
 def test_a_game_over_time_fails_the_try(store: JobStore) -> None:
     claim = claim_one(store)
     outcome = run_job(
-        store, claim, AdjustedRenderer(lambda c: None), LocalBackend(), options(game_timeout=0.5)
+        store, claim, AdjustedRenderer(realtime_game), LocalBackend(), options(game_timeout=0.5)
     )
     assert outcome.result is Result.REQUEUED
     assert "did not end within 0.5 s" in outcome.reason
@@ -296,7 +302,7 @@ def test_an_aborted_game_is_requeued_as_interrupted(store: JobStore) -> None:
     shutdown = Shutdown()
     threading.Timer(0.8, lambda: (shutdown.request("SIGINT"), shutdown.request("SIGINT"))).start()
     outcome = run_job(
-        store, claim, AdjustedRenderer(lambda c: None), LocalBackend(), options(), shutdown=shutdown
+        store, claim, AdjustedRenderer(realtime_game), LocalBackend(), options(), shutdown=shutdown
     )
     assert outcome.interrupted and outcome.result is Result.REQUEUED
     assert outcome.reason == "interrupted: the runner was stopped (SIGINT)"
@@ -315,7 +321,7 @@ def test_a_lost_lease_abandons_the_game_without_touching_the_job(store: JobStore
         assert taken is not None and taken.job.name == claim.job.name
 
     threading.Timer(0.8, steal).start()
-    outcome = run_job(store, claim, AdjustedRenderer(lambda c: None), LocalBackend(), options())
+    outcome = run_job(store, claim, AdjustedRenderer(realtime_game), LocalBackend(), options())
     assert outcome.result is Result.LOST
     job = store.get(claim.job.name)
     assert job is not None and job.status is JobState.RUNNING and job.claimed_by == "thief"

@@ -357,9 +357,12 @@ def test_run_sim_jobs_stops_with_an_error_when_its_store_is_deleted_mid_game(
 def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
     tmp_path: Path, db: str, store: JobStore, signals: int
 ) -> None:
-    # One SIGINT lets the game finish (a short lockstep one); after two it is aborted,
-    # so it is a realtime game of 15 minutes that cannot end on its own first.
-    refbox_args = ["--rule", "production_time=300"] if signals == 1 else ["--time-mode", "realtime"]
+    # One SIGINT lets the game finish: a realtime one of 3 wall seconds (a lockstep game
+    # may end before the signal, and the runner would claim the next); after two it is
+    # aborted, so it is a realtime game of 15 minutes that cannot end on its own first.
+    refbox_args = ["--time-mode", "realtime"]
+    if signals == 1:
+        refbox_args += ["--time-scale", "100", "--rule", "production_time=300"]
     templates = templates_copy(tmp_path, refbox_args)
     first, second = create_tournament(
         store, TemplateRenderer(templates), "T", ["greedy", "idle"], 1, seed=1
