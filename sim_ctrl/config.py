@@ -67,8 +67,9 @@ def default_db_url() -> str:
 
 
 def default_templates_dir() -> Path:
-    """The templates shipped with sim_ctrl (the repository's templates/ folder)."""
-    return Path(__file__).resolve().parent.parent / "templates"
+    """The templates shipped with sim_ctrl (package data: sim_ctrl/templates/, so every
+    install and image has them); `--templates` / `SIM_CTRL_TEMPLATES` choose another folder."""
+    return Path(__file__).resolve().parent / "templates"
 
 
 def default_logs_dir() -> Path:

@@ -346,3 +346,54 @@ def test_retained_logs_stay_in_the_logs_folder(tmp_path: Path) -> None:
     again = backend.launch([pod("p", container("hello", "print('again')"))], CONTEXT)
     backend.teardown(again)
     assert again.workdir != log_file.parent.parent and again.workdir.exists()
+
+
+# ---- secrets and cleanup -------------------------------------------------------------
+SHOW_KEY = textwrap.dedent(
+    """
+    import os, stat, sys
+    path = sys.argv[1]
+    print("mode", oct(stat.S_IMODE(os.stat(path).st_mode)), "key", open(path).read(), flush=True)
+    """
+)
+
+
+def secret_game() -> list[dict[str, Any]]:
+    reader = container("show", SHOW_KEY, "/run/secrets/team/crypto_key")
+    reader["volumeMounts"] = [{"name": "key", "mountPath": "/run/secrets/team"}]
+    reading = pod("agent", reader)
+    reading["spec"]["volumes"] = [{"name": "key", "secret": {"secretName": "team"}}]
+    secret = {"kind": "Secret", "metadata": {"name": "team"}, "stringData": {"crypto_key": "s3"}}
+    return [secret, reading]
+
+
+def test_secret_volumes_are_owner_only_files_removed_at_teardown(tmp_path: Path) -> None:
+    local = LocalBackend(tmp_path / "logs", teardown_timeout=2.0)
+    handle = local.launch(secret_game(), CONTEXT)
+    try:
+        assert local.wait(handle, ["show"], 30).finished
+        (argv,) = [p.popen.args for p in handle.processes]
+        key_file = Path(argv[-1])  # type: ignore[index]
+        assert key_file.is_relative_to(handle.workdir) and "s3" not in argv  # type: ignore[operator]
+        assert local.logs(handle, "agent", "show").strip() == "mode 0o600 key s3"
+    finally:
+        local.teardown(handle)
+    assert handle.workdir.exists() and not key_file.exists()  # logs kept, the key not
+
+
+def test_cleanup_kills_only_the_games_of_dead_claims_of_its_store(backend: LocalBackend) -> None:
+    sleeper = [pod("p", container("sleep", "import time; time.sleep(60)"))]
+    dead = backend.launch(sleeper, GameContext("T:1:a", "sim-t-1-1", "c1", "w", "store-a"))
+    live = backend.launch(sleeper, GameContext("T:2:a", "sim-t-2-1", "c2", "w", "store-a"))
+    other = backend.launch(sleeper, GameContext("T:1:a", "sim-t-1-1", "c1", "w", "store-b"))
+    asked: list[tuple[str, str]] = []
+
+    def is_live(job: str, claim: str) -> bool:
+        asked.append((job, claim))
+        return claim == "c2"
+
+    removed = backend.cleanup("store-a", is_live)
+    assert removed == ["sim-t-1-1 (T:1:a): killed 1 process(es)"]
+    assert sorted(asked) == [("T:1:a", "c1"), ("T:2:a", "c2")]
+    assert not alive(dead.processes[0].popen.pid)
+    assert alive(live.processes[0].popen.pid) and alive(other.processes[0].popen.pid)

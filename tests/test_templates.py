@@ -39,6 +39,7 @@ PAIRINGS = list(itertools.product(REFERENCE_TEAMS, [*REFERENCE_TEAMS, "none"]))
 NAMESPACE = "sim-t-000001-1"
 SEED = 4242
 CONTROL_KEY = "c0ffee" * 5 + "00"
+KEY_FILE = "/run/secrets/sim-ctrl/crypto_key"
 Obj = dict[str, Any]
 
 
@@ -186,8 +187,12 @@ def test_sim_pod_service_and_config(
 
     config = find(objects, "ConfigMap", "rcll-sim-config")
     assert config["data"]["team_cyan"] == cyan
-    assert config["data"]["key_cyan"] == fragment_key(cyan)
     assert config["data"]["seed"] == str(SEED)
+    # The keys are Secrets, one per team, not configuration.
+    assert not any("key" in name for name in config["data"])
+    assert find(objects, "Secret", "rcll-team-cyan")["stringData"] == {
+        "crypto_key": fragment_key(cyan)
+    }
 
     run_game = container(sim, "run-game")
     assert run_game["command"] == ["run-game"]
@@ -230,6 +235,13 @@ def assert_no_team_pod_sees_the_key(objects: list[Obj]) -> None:
         text = json.dumps(pod)
         for secret_word in ("rcll-sim-control", "control_key", "CONTROL_KEY", CONTROL_KEY):
             assert secret_word not in text, f"{pod['metadata']['name']} sees {secret_word}"
+        # A team's pod names only its own team's Secret, and no key in the clear.
+        own = pod["metadata"]["labels"]["sim-ctrl/team-color"]
+        other = {"cyan": "magenta", "magenta": "cyan"}[own]
+        assert f"rcll-team-{other}" not in text
+        for secret in (o for o in objects if o["kind"] == "Secret"):
+            for value in secret["stringData"].values():
+                assert json.dumps(value) not in text, f"{pod['metadata']['name']} holds a key"
     # The sim pod is the only one that names the Secret at all.
     referring = [o["metadata"]["name"] for o in objects if "rcll-sim-control" in json.dumps(o)]
     assert referring == ["rcll-sim-control", "rcll-sim"]
@@ -271,19 +283,27 @@ def test_agent_pods_for_each_colour(
         agent = container(pod, "agent")
         assert agent["command"] == ["rcll-agent"]
         agent_name = AGENT_OF.get(team, team)
-        key = f"key-{team}"
-        assert agent["args"] == [agent_name, "--team", team, "--color", color, "--key", key]
+        # The key is a file from the team's own Secret, never an argument.
+        assert agent["args"] == [
+            agent_name, "--team", team, "--color", color, "--key-file", KEY_FILE
+        ]
+        (volume,) = pod["spec"]["volumes"]
+        assert volume["secret"]["secretName"] == f"rcll-team-{color.lower()}"
+        assert agent["volumeMounts"][0]["mountPath"] + "/crypto_key" == KEY_FILE
+        assert find(objects, "Secret", f"rcll-team-{color.lower()}")["stringData"] == {
+            "crypto_key": f"key-{team}"
+        }
         env = resolved_env(agent, objects)
         assert env == {"RCLL_REFBOX_HOST": "refbox", "RCLL_REFBOX_PORT": str(REFBOX_PORT)}
         # rcll-agent accepts these arguments and environment as they are.
         for name, value in env.items():
             monkeypatch.setenv(name, value)
         parsed = parse_cli(agent_command, agent["args"])
-        assert (parsed["name"], parsed["team"], parsed["color"], parsed["key"]) == (
+        assert (parsed["name"], parsed["team"], parsed["color"], str(parsed["key_file"])) == (
             agent_name,
             team,
             color,
-            f"key-{team}",
+            KEY_FILE,
         )
         assert (parsed["host"], parsed["port"]) == ("refbox", REFBOX_PORT)
 
@@ -330,9 +350,14 @@ def test_robot_pods_keep_the_seed_limits(templates: Path) -> None:
         parsed = parse_cli(agent_command, robot["command"][1:])
         assert parsed["role"] == "robot"
         assert parsed["robot"] == pod["metadata"]["labels"]["sim-ctrl/robot"].upper()
-        assert (parsed["team"], parsed["color"], parsed["key"]) == ("robots", "CYAN", "robokey")
+        assert (parsed["team"], parsed["color"], str(parsed["key_file"])) == (
+            "robots",
+            "CYAN",
+            KEY_FILE,
+        )
         env = resolved_env(robot, objects)
         assert env["RCLL_ROBOT"] == parsed["robot"]
+        assert env["RCLL_CRYPTO_KEY"] == "robokey"  # from the team's Secret
         assert env["RCLL_REFBOX_HOST"] == "refbox"
     # run_ros_pod is accepted and renders nothing; greedy's agent pod is there.
     assert {o["metadata"]["name"] for o in objects if o["kind"] == "Pod"} == {
@@ -360,7 +385,7 @@ def test_crypto_key_defaults_to_randomkey(templates: Path) -> None:
     (templates / "team-plain.j2").write_text("{% set num_robots = 1 %}\n")
     _, objects = render(TemplateRenderer(templates), "plain", "idle")
     config = find(objects, "ConfigMap", "rcll-sim-config")
-    assert config["data"]["key_cyan"] == "randomkey"
+    assert find(objects, "Secret", "rcll-team-cyan")["stringData"]["crypto_key"] == "randomkey"
     assert config["data"]["robots_cyan"] == "1"
     # no pods() macro: no team pod for plain
     assert {o["metadata"]["name"] for o in objects if o["kind"] == "Pod"} == {

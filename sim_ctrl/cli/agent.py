@@ -8,6 +8,7 @@ refused (wrong team, colour or key).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -73,6 +74,14 @@ def agent(
         ),
     ] = None,
     key: Annotated[str, typer.Option(help="The team's crypto key.")] = DEFAULT_KEY,
+    key_file: Annotated[
+        Path | None,
+        typer.Option(
+            envvar="RCLL_CRYPTO_KEY_FILE",
+            help="Read the crypto key from this file (keeps it off the command line).",
+            show_default=False,
+        ),
+    ] = None,
     host: Annotated[str, typer.Option(envvar="RCLL_REFBOX_HOST", help="Refbox host.")] = (
         "127.0.0.1"
     ),
@@ -103,6 +112,13 @@ def agent(
     """Play one game with a reference agent against a refbox over TCP."""
     watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
     team, color = _team_and_color(team_cyan, team_magenta, team, color)
+    if key_file is not None:
+        try:
+            key = key_file.read_text(encoding="utf-8").strip()
+        except OSError as error:
+            raise typer.BadParameter(
+                f"cannot read {key_file}: {error.strerror or error}", param_hint="--key-file"
+            ) from error
     if name not in AGENTS:
         raise typer.BadParameter(
             f"unknown agent {name!r}; choose one of: {', '.join(sorted(AGENTS))}",

@@ -22,6 +22,7 @@ import typer
 from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.cli.agent import agent as agent_command
 from sim_ctrl.cli.app import documented, new_app, say, show_version
+from sim_ctrl.cli.cleanup import cleanup as cleanup_command
 from sim_ctrl.cli.create import create_sim_job, create_tournament, update_jobs
 from sim_ctrl.cli.options import (
     FormatOption,
@@ -185,6 +186,7 @@ app.command("plot-results")(plot_results)
 app.command("get-delivery-times")(get_delivery_times)
 app.command("get-logs")(get_logs)
 app.command("view")(view_command)
+app.command("cleanup")(cleanup_command)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -38,6 +38,7 @@ from collections.abc import Callable
 from sim_ctrl.errors import PermanentError, SimCtrlError, StoreError, StoreGoneError
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.runner.backends.base import Backend
+from sim_ctrl.runner.cleanup import cleanup_leftovers
 from sim_ctrl.runner.job import (
     LOG_TAIL_LINES,
     NAMESPACE_MAX,
@@ -242,6 +243,7 @@ def run_sim_jobs(
         if options.tournament is not None and not first.tournament_exists(options.tournament):
             raise UnknownTournamentError(options.tournament, first.tournaments())
         run.report_progress(first)
+        _cleanup(first, backend_factory)
         workers = [
             threading.Thread(
                 target=_worker,
@@ -270,6 +272,14 @@ def run_sim_jobs(
     run.summary.wall_seconds = time.monotonic() - run.started
     run.summary.interrupted = shutdown.stop_claiming.is_set()
     return run.summary
+
+
+def _cleanup(store: JobStore, backend_factory: BackendFactory) -> None:
+    """Remove what games of dead claims left behind (a runner killed with SIGKILL)."""
+    try:
+        cleanup_leftovers(store, backend_factory())
+    except Exception as error:  # the games can still run; the next start-up tries again
+        log.warning("cleanup of dead claims' leftovers failed: %s", error)
 
 
 def _worker_name(options: RunOptions, index: int) -> str:

@@ -66,6 +66,7 @@ from sim_ctrl.runner.backends.base import (
     Manifest,
     WaitOutcome,
 )
+from sim_ctrl.runner.cleanup import claim_digest, store_digest
 from sim_ctrl.runner.model import JobOutcome, Result, RunOptions, Shutdown
 from sim_ctrl.sim.report import validate_report
 from sim_ctrl.store.base import JobStore
@@ -203,8 +204,9 @@ def run_job(
     context = GameContext(
         job_name=job.name,
         namespace=namespace,
-        claim=hashlib.sha256(f"claim:{claim.token}".encode()).hexdigest()[:16],
+        claim=claim_digest(claim.token),
         runner=claim.worker,
+        store=store_digest(store),
         tournament=job.tournament,
     )
     outcome = JobOutcome(job.name, job.tries, namespace, Result.LOST)

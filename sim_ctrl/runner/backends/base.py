@@ -5,7 +5,9 @@ ConfigMaps as plain dicts) and runs them: `launch` starts everything and
 returns a handle, `wait` blocks until the `sufficient_containers`
 (templates/README.md: the game is over when those have terminated) have ended or a timeout
 passes, `logs` returns a container's output, `teardown` stops and removes
-whatever is left and always runs. Backends raise `PermanentError` (retrying
+whatever is left and always runs. `cleanup` removes what games of dead
+claims left behind (a runner killed with SIGKILL never tears down): the
+runner calls it at start-up, `sim-ctrl cleanup` on demand. Backends raise `PermanentError` (retrying
 cannot help: an image with no local command) or `TemporaryError` (the next
 try may work).
 """
@@ -13,6 +15,7 @@ try may work).
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,14 +30,19 @@ class GameContext:
     namespace: str
     """A DNS-1123 name unique per game (and per try), e.g. sim-t-000007-1."""
     claim: str = ""
-    """A digest of the claim token: labels what the game starts, so that leftovers of
-    claims that are no longer running can be told from a live game."""
+    """A digest of the claim token (`runner.cleanup.claim_digest`): labels what the
+    game starts, so that `cleanup` can tell a dead claim's leftovers from a live game."""
     runner: str = ""
     """The runner (worker) that plays the game."""
     store: str = ""
-    """A digest naming the job store the claim is in."""
+    """A digest naming the job store the claim is in: `cleanup` with one store never
+    touches the games of another store's runners on the same engine."""
     tournament: str = ""
     """The job's tournament (a cluster backend labels the game's namespace with it)."""
+
+
+ClaimIsLive = Callable[[str, str], bool]
+"""(job name, claim digest) -> whether that claim is still current in the store."""
 
 
 @dataclass
@@ -95,3 +103,17 @@ class Backend(abc.ABC):
     @abc.abstractmethod
     def teardown(self, handle: Handle) -> None:
         """Stop and remove everything of the game; never raises for what is already gone."""
+
+    def cleanup(self, store: str, is_live: ClaimIsLive) -> list[str]:
+        """Remove the leftovers of games of `store` whose claims are no longer live.
+
+        Args:
+            store: the `GameContext.store` digest of the store `is_live` asks;
+                games of other stores are left alone.
+            is_live: whether a (job name, claim digest) is still current.
+
+        Returns:
+            One line per game removed (empty: nothing was left). The base
+            backend starts nothing that outlives it and has nothing to remove.
+        """
+        return []

@@ -38,7 +38,6 @@ Called by the controller (`sim_ctrl.runner.controller`) through the
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import logging
 import os
@@ -59,14 +58,30 @@ from typing import IO
 from sim_ctrl import lifeline
 from sim_ctrl.config import TEARDOWN_TIMEOUT_SECONDS
 from sim_ctrl.errors import PermanentError, TemporaryError
+from sim_ctrl.runner.backends import pods
 from sim_ctrl.runner.backends.base import (
     Backend,
+    ClaimIsLive,
     ContainerOutcome,
     GameContext,
     Handle,
     Manifest,
     WaitOutcome,
 )
+from sim_ctrl.runner.backends.pods import ServicePlan, image_repository, name_of
+
+__all__ = [
+    "CLAIM_ENV",
+    "LOCAL_IMAGES",
+    "NAMESPACE_ENV",
+    "ContainerPlan",
+    "GamePlan",
+    "LocalBackend",
+    "LocalHandle",
+    "image_repository",
+    "plan_game",
+    "resolve_command",
+]
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +105,15 @@ NAMESPACE_ENV = "SIM_CTRL_NAMESPACE"
 """Set in every process: which game it belongs to."""
 WORKDIR_PREFIX = "sim-ctrl-"
 """Temporary workdirs are `<TMPDIR>/sim-ctrl-<namespace>-<random>`."""
+CLAIM_ENV = "SIM_CTRL_CLAIM"
+"""Set in every process: a digest of the claim it runs for (`GameContext.claim`), so
+`cleanup` can tell leftovers of a dead claim from a running game."""
+STORE_ENV = "SIM_CTRL_STORE"
+"""Set in every process of a claimed game: the store digest (`GameContext.store`)."""
+JOB_ENV = "SIM_CTRL_JOB"
+"""Set in every process: the job name."""
+SECRET_FILE_MODE = 0o600
+"""Mode of a Secret volume's files locally (one copy per container, owner only)."""
 POLL_SECONDS = 0.01
 """Wall seconds between checks whether a process ended (adds at most this to a game)."""
 LOCAL_HOSTS = ("0.0.0.0", "localhost", "127.0.0.1")
@@ -98,8 +122,6 @@ everywhere" and "this pod" both mean the game's own address here."""
 ADDRESS_ATTEMPTS = 64
 """Candidate loopback addresses tried before giving up (each is probed by binding)."""
 
-_VAR_REF = re.compile(r"\$\$|\$\(([A-Za-z_][A-Za-z0-9_.-]*)\)")
-
 # The loopback addresses handed out by this process. It is process-wide on
 # purpose: the addresses are a machine resource shared by every backend
 # instance and worker thread; the bind probe covers other processes.
@@ -107,7 +129,17 @@ _addresses_lock = threading.Lock()
 _addresses_in_use: set[str] = set()
 
 
-# ---- planning: manifests -> processes (pure) --------------------------------
+# ---- planning: pod plans -> processes (pure) ---------------------------------
+@dataclass(frozen=True)
+class LocalFile:
+    """A volume file of a container, written into the game's workdir before it starts."""
+
+    relative_path: str
+    """Below the game's workdir."""
+    content: bytes
+    mode: int
+
+
 @dataclass(frozen=True)
 class ContainerPlan:
     """One container of the game as the process that will run it."""
@@ -117,6 +149,9 @@ class ContainerPlan:
     argv: list[str]
     """command + args, command[0] resolved to an executable path."""
     env: dict[str, str]
+    files: list[LocalFile] = field(default_factory=list)
+    scratch_dirs: list[str] = field(default_factory=list)
+    """Below the game's workdir: the container's emptyDir volumes."""
 
 
 @dataclass(frozen=True)
@@ -124,35 +159,13 @@ class GamePlan:
     containers: list[ContainerPlan]
 
 
-def image_repository(image: str) -> str:
-    """The image name without registry, tag and digest.
-
-    `localhost:5000/sim-ctrl/agent:v1` -> `sim-ctrl/agent`. The last two path
-    components are the repository, whatever registry (or organization)
-    prefixes them.
-    """
-    name = image.split("@", 1)[0]
-    head, _, last = name.rpartition("/")
-    last = last.split(":", 1)[0]
-    parts = [*(head.split("/") if head else []), last]
-    return "/".join(parts[-2:])
-
-
 def service_hostnames(objects: list[Manifest], namespace: str) -> set[str]:
     """Every DNS name the game's Services answer to, as Kubernetes resolves them."""
     names: set[str] = set()
     for obj in objects:
-        if obj.get("kind") != "Service":
-            continue
-        name = _name_of(obj)
-        names.update(
-            {
-                name,
-                f"{name}.{namespace}",
-                f"{name}.{namespace}.svc",
-                f"{name}.{namespace}.svc.cluster.local",
-            }
-        )
+        if obj.get("kind") == "Service":
+            name = name_of(obj)
+            names.update(ServicePlan(name, {}, []).hostnames(namespace))
     return names
 
 
@@ -162,16 +175,19 @@ def plan_game(
     address: str,
     *,
     inherited: dict[str, str] | None = None,
+    workdir: Path | None = None,
 ) -> GamePlan:
     """Turn rendered objects into the processes to start.
 
     Args:
-        objects: the game's Kubernetes objects (Pods, Services, ConfigMaps,
-            Secrets; other kinds are ignored).
+        objects: the game's Kubernetes objects (read by `pods.plan_game`).
         context: the game's job name and namespace.
         address: the game's loopback address (hostnames are rewritten to it).
         inherited: the base environment (default: `INHERITED_ENV` of this
             process, with the venv's bin folder first on PATH).
+        workdir: where volume files will be written (their mount paths in
+            command, args and env are rewritten to below it); default: a
+            placeholder, for planning without running.
 
     Returns:
         The processes to start, in manifest order.
@@ -181,49 +197,13 @@ def plan_game(
             not installed, a missing ConfigMap key, an unsupported feature.
     """
     base_env = default_environment() if inherited is None else dict(inherited)
-    config_maps: dict[str, dict[str, str]] = {}
-    secrets: dict[str, dict[str, str]] = {}
-    pods: list[Manifest] = []
-    for obj in objects:
-        kind = obj.get("kind")
-        if kind == "ConfigMap":
-            config_maps[_name_of(obj)] = {
-                str(k): str(v) for k, v in (obj.get("data") or {}).items()
-            }
-        elif kind == "Secret":
-            secrets[_name_of(obj)] = _secret_data(obj)
-        elif kind == "Service":
-            pass  # its names are rewritten to the game's address (service_hostnames)
-        elif kind == "Pod":
-            pods.append(obj)
-        else:
-            log.debug("%s: ignoring a %s object (not run locally)", context.namespace, kind)
-    hosts = service_hostnames(objects, context.namespace) | set(LOCAL_HOSTS)
-    containers: list[ContainerPlan] = []
-    for pod in pods:
-        pod_name = _name_of(pod)
-        spec = pod.get("spec") or {}
-        if spec.get("initContainers"):
-            raise PermanentError(
-                f"pod {pod_name} has initContainers, which the local backend does not run: "
-                "use the docker backend"
-            )
-        if spec.get("volumes"):
-            log.debug("%s: pod %s: volumes are ignored locally", context.namespace, pod_name)
-        for container in spec.get("containers") or []:
-            plan = _plan_container(
-                pod_name,
-                container,
-                context,
-                address,
-                hosts,
-                base_env,
-                config_maps,
-                secrets,
-            )
-            containers.append(plan)
-    if not containers:
-        raise PermanentError(f"game {context.job_name}: the manifests define no containers")
+    game = pods.plan_game(objects, context, pod_ip=lambda _pod: address)
+    hosts = game.hostnames() | set(LOCAL_HOSTS)
+    root = workdir or Path("/nonexistent-workdir")
+    containers = [
+        _plan_container(container, context, address, hosts, base_env, root)
+        for container in game.containers
+    ]
     return GamePlan(containers)
 
 
@@ -265,147 +245,78 @@ def resolve_command(command: str) -> str | None:
 
 
 def _plan_container(
-    pod: str,
-    container: Manifest,
+    planned: pods.ContainerPlan,
     context: GameContext,
     address: str,
     hosts: set[str],
     base_env: dict[str, str],
-    config_maps: dict[str, dict[str, str]],
-    secrets: dict[str, dict[str, str]],
+    workdir: Path,
 ) -> ContainerPlan:
-    name = str(container.get("name") or "")
-    where = f"container {name} of pod {pod}"
-    image = str(container.get("image") or "")
-    command = [str(part) for part in container.get("command") or []]
-    args = [str(part) for part in container.get("args") or []]
+    where = f"container {planned.name} of pod {planned.pod}"
+    image = planned.image
     if image_repository(image) not in LOCAL_IMAGES:
         raise PermanentError(
             f"{where} uses image {image}, which has no local command: use the docker backend"
         )
-    if not command:
+    if not planned.command:
         raise PermanentError(
             f"{where} sets no command; the local backend cannot run the entrypoint of "
             f"{image}: set command in the template or use the docker backend"
         )
-    if container.get("resources"):
+    if planned.cpu_limit is not None or planned.memory_limit is not None:
         log.debug("%s: %s: resource limits are ignored locally", context.namespace, where)
+    if planned.working_dir:
+        log.debug("%s: %s: workingDir is ignored locally", context.namespace, where)
+
+    # Volume files and emptyDirs live below the workdir; their mount paths are
+    # rewritten wherever they appear in argv and env (longest first).
+    own = f"{planned.pod}/{planned.name}.files"
+    files = [
+        LocalFile(f"{own}{f.path}", f.content, SECRET_FILE_MODE if f.secret else f.mode)
+        for f in planned.files
+    ]
+    scratch = [f"{planned.pod}/{planned.name}.scratch{path}" for path in planned.scratch_dirs]
+    paths = {
+        f.path: str(workdir / local.relative_path)
+        for f, local in zip(planned.files, files, strict=True)
+    }
+    paths.update(
+        {
+            path: str(workdir / local)
+            for path, local in zip(planned.scratch_dirs, scratch, strict=True)
+        }
+    )
+    for f in planned.files:
+        paths.setdefault(f.path.rsplit("/", 1)[0], str(workdir / own) + f.path.rsplit("/", 1)[0])
+
+    def local_value(value: str) -> str:
+        return _rewrite_paths(_rewrite_host(value, hosts, address), paths)
 
     env = dict(base_env)
-    env["HOSTNAME"] = pod
+    env["HOSTNAME"] = planned.pod
     env[NAMESPACE_ENV] = context.namespace
-    defined: dict[str, str] = {}
-    for source in container.get("envFrom") or []:
-        prefix = str(source.get("prefix") or "")
-        if "configMapRef" in source:
-            ref = source["configMapRef"]
-            data = _lookup(config_maps, "ConfigMap", ref, where)
-        elif "secretRef" in source:
-            ref = source["secretRef"]
-            data = _lookup(secrets, "Secret", ref, where)
-        else:
-            raise PermanentError(f"{where}: unsupported envFrom entry {source}")
-        defined.update({prefix + key: value for key, value in (data or {}).items()})
-    for var in container.get("env") or []:
-        var_name = str(var["name"])
-        if "value" in var:
-            value = _expand(str(var["value"]), defined)
-        elif "valueFrom" in var:
-            resolved = _value_from(
-                var["valueFrom"],
-                var_name,
-                where,
-                context,
-                pod,
-                address,
-                maps={
-                    "ConfigMap": config_maps,
-                    "Secret": secrets,
-                },
-            )
-            if resolved is None:
-                continue
-            value = resolved
-        else:
-            value = ""
-        defined[var_name] = value
-    env.update({key: _rewrite_host(value, hosts, address) for key, value in defined.items()})
+    env[JOB_ENV] = context.job_name
+    if context.claim:
+        env[CLAIM_ENV] = context.claim
+        env[STORE_ENV] = context.store
+    env.update({key: local_value(value) for key, value in planned.env.items()})
 
-    executable = resolve_command(command[0])
+    executable = resolve_command(planned.command[0])
     if executable is None:
         raise PermanentError(
-            f"{where} runs {command[0]!r}, which is not installed here "
+            f"{where} runs {planned.command[0]!r}, which is not installed here "
             f"(looked in {Path(sys.executable).parent} and on PATH): install it or "
             "use the docker backend"
         )
-    rest = [_rewrite_host(_expand(part, env), hosts, address) for part in command[1:] + args]
-    return ContainerPlan(pod=pod, container=name, argv=[executable, *rest], env=env)
-
-
-def _value_from(
-    source: Manifest,
-    var_name: str,
-    where: str,
-    context: GameContext,
-    pod: str,
-    address: str,
-    maps: dict[str, dict[str, dict[str, str]]],
-) -> str | None:
-    """Resolve `valueFrom`; None for an optional reference that is missing."""
-    for ref_kind, kind in (("configMapKeyRef", "ConfigMap"), ("secretKeyRef", "Secret")):
-        if ref_kind not in source:
-            continue
-        ref = source[ref_kind]
-        data = _lookup(maps[kind], kind, ref, where)
-        if data is None:
-            return None
-        key = str(ref.get("key"))
-        if key not in data:
-            if ref.get("optional"):
-                return None
-            raise PermanentError(
-                f"{where}: env {var_name} refers to key {key!r} of {kind} {ref.get('name')}, "
-                f"which has only {sorted(data)}: fix the template"
-            )
-        return data[key]
-    if "fieldRef" in source:
-        path = str(source["fieldRef"].get("fieldPath"))
-        fields = {
-            "metadata.name": pod,
-            "metadata.namespace": context.namespace,
-            "status.podIP": address,
-            "status.hostIP": address,
-            "spec.nodeName": socket.gethostname(),
-        }
-        if path not in fields:
-            raise PermanentError(f"{where}: env {var_name}: fieldRef {path} is not known locally")
-        return fields[path]
-    raise PermanentError(f"{where}: env {var_name}: unsupported valueFrom {sorted(source)}")
-
-
-def _lookup(
-    maps: dict[str, dict[str, str]], kind: str, ref: Manifest, where: str
-) -> dict[str, str] | None:
-    name = str(ref.get("name"))
-    if name in maps:
-        return maps[name]
-    if ref.get("optional"):
-        return None
-    raise PermanentError(
-        f"{where} refers to {kind} {name}, which is not among the game's objects: fix the template"
+    rest = [local_value(part) for part in planned.argv[1:]]
+    return ContainerPlan(
+        pod=planned.pod,
+        container=planned.name,
+        argv=[executable, *rest],
+        env=env,
+        files=files,
+        scratch_dirs=scratch,
     )
-
-
-def _expand(value: str, env: dict[str, str]) -> str:
-    """Kubernetes `$(VAR)` expansion: defined variables are substituted, `$$` is `$`,
-    unknown references stay as they are."""
-
-    def substitute(match: re.Match[str]) -> str:
-        if match.group(0) == "$$":
-            return "$"
-        return env.get(match.group(1), match.group(0))
-
-    return _VAR_REF.sub(substitute, value)
 
 
 def _rewrite_host(value: str, hosts: set[str], address: str) -> str:
@@ -417,6 +328,14 @@ def _rewrite_host(value: str, hosts: set[str], address: str) -> str:
     return value
 
 
+def _rewrite_paths(value: str, paths: dict[str, str]) -> str:
+    """Mount paths (whole path components, longest first) to their local copies."""
+    if not paths:
+        return value
+    pattern = "|".join(re.escape(p) for p in sorted(paths, key=len, reverse=True))
+    return re.sub(rf"(?<![\w./-])({pattern})(?=/|$|[^\w.-])", lambda m: paths[m.group(1)], value)
+
+
 def _service_ports(service: Manifest) -> list[int]:
     ports = []
     for entry in (service.get("spec") or {}).get("ports") or []:
@@ -424,27 +343,11 @@ def _service_ports(service: Manifest) -> list[int]:
         target = entry.get("targetPort", port)
         if isinstance(target, int) and target != port:
             raise PermanentError(
-                f"service {_name_of(service)} maps port {port} to {target}; the local backend "
+                f"service {name_of(service)} maps port {port} to {target}; the local backend "
                 "cannot remap ports: use the same port or the docker backend"
             )
         ports.append(port)
     return ports
-
-
-def _secret_data(secret: Manifest) -> dict[str, str]:
-    data = {
-        str(k): base64.b64decode(str(v)).decode("utf-8", "replace")
-        for k, v in (secret.get("data") or {}).items()
-    }
-    data.update({str(k): str(v) for k, v in (secret.get("stringData") or {}).items()})
-    return data
-
-
-def _name_of(obj: Manifest) -> str:
-    name = (obj.get("metadata") or {}).get("name")
-    if not name:
-        raise PermanentError(f"a {obj.get('kind')} object has no metadata.name: fix the template")
-    return str(name)
 
 
 # ---- loopback addresses --------------------------------------------------------
@@ -509,6 +412,9 @@ class LocalHandle(Handle):
     workdir: Path
     retain: bool
     processes: list[_Process] = field(default_factory=list)
+    file_dirs: list[Path] = field(default_factory=list)
+    """The containers' volume files (Secrets among them): removed at teardown, also
+    when the logs are retained."""
     torn_down: bool = False
 
     def log_path(self, pod: str, container: str) -> Path:
@@ -548,7 +454,6 @@ class LocalBackend(Backend):
         """
         address = allocate_address(context.namespace, declared_ports(objects))
         try:
-            plan = plan_game(objects, context, address)
             handle = LocalHandle(
                 context, address, self._workdir(context), self.logs_dir is not None
             )
@@ -556,7 +461,9 @@ class LocalBackend(Backend):
             release_address(address)
             raise
         try:
+            plan = plan_game(objects, context, address, workdir=handle.workdir)
             for container in plan.containers:
+                handle.file_dirs.extend(_write_files(handle.workdir, container))
                 handle.processes.append(self._start(handle, container))
         except BaseException:
             self.teardown(handle)
@@ -614,9 +521,39 @@ class LocalBackend(Backend):
             for process in local.processes:
                 process.log_file.close()
             release_address(local.address)
+            for folder in local.file_dirs:
+                shutil.rmtree(folder, ignore_errors=True)
             if not local.retain:
                 shutil.rmtree(local.workdir, ignore_errors=True)
         log.debug("%s: torn down", local.context.namespace)
+
+    def cleanup(self, store: str, is_live: ClaimIsLive) -> list[str]:
+        """Kill the processes of `store`'s games whose claims are dead.
+
+        Finds them by their environment (`STORE_ENV`, `JOB_ENV`, `CLAIM_ENV`,
+        readable for this user's processes), SIGTERMs their process groups
+        and SIGKILLs what is left after the teardown timeout.
+        """
+        games: dict[tuple[str, str, str], list[int]] = {}
+        for pid, env in _game_processes():
+            if env.get(STORE_ENV) != store or not env.get(CLAIM_ENV):
+                continue
+            key = (env.get(JOB_ENV, ""), env[CLAIM_ENV], env.get(NAMESPACE_ENV, ""))
+            games.setdefault(key, []).append(pid)
+        removed = []
+        for (job_name, claim, namespace), pids in sorted(games.items()):
+            if is_live(job_name, claim):
+                continue
+            groups = {_group_of(pid) for pid in pids} - {None, os.getpgrp()}
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                for group in groups:
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.killpg(group, sig)  # type: ignore[arg-type]
+                deadline = time.monotonic() + self.teardown_timeout
+                while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+                    time.sleep(self.poll_seconds)
+            removed.append(f"{namespace} ({job_name}): killed {len(pids)} process(es)")
+        return removed
 
     # ---- helpers ---------------------------------------------------------------
     def _workdir(self, context: GameContext) -> Path:
@@ -699,6 +636,61 @@ class LocalBackend(Backend):
                 )
             targets.extend(matches)
         return targets
+
+
+def _game_processes() -> list[tuple[int, dict[str, str]]]:
+    """(pid, environment) of this user's processes that belong to a game."""
+    found = []
+    marker = f"{CLAIM_ENV}=".encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            raw = (entry / "environ").read_bytes()
+        except OSError:
+            continue
+        if marker not in raw:
+            continue
+        env = dict(
+            item.decode("utf-8", "replace").partition("=")[::2] for item in raw.split(b"\0") if item
+        )
+        found.append((int(entry.name), env))
+    return found
+
+
+def _group_of(pid: int) -> int | None:
+    try:
+        return os.getpgid(pid)
+    except ProcessLookupError:
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")
+
+
+def _write_files(workdir: Path, plan: ContainerPlan) -> list[Path]:
+    """Write a container's volume files (owner-only folders); return the folders to remove."""
+    folders: list[Path] = []
+    for relative in {
+        f.relative_path.split("/", 2)[0] + "/" + f.relative_path.split("/", 2)[1]
+        for f in plan.files
+    }:
+        folders.append(workdir / relative)
+    for local_file in plan.files:
+        path = workdir / local_file.relative_path
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, local_file.mode)
+        with os.fdopen(descriptor, "wb") as out:
+            out.write(local_file.content)
+        os.chmod(path, local_file.mode)  # the umask may have narrowed it; never widen a Secret
+    for scratch in plan.scratch_dirs:
+        (workdir / scratch).mkdir(parents=True, exist_ok=True, mode=0o700)
+    return folders
 
 
 def _exit_code(process: _Process) -> int | None:
