@@ -10,18 +10,27 @@ of other stores, and running games, are left alone. Exit codes: 0 done
 
 from __future__ import annotations
 
-from typing import Annotated
-
 import typer
 
+from sim_ctrl.cli.app import documented, say
 from sim_ctrl.cli.options import BackendOption, DbOption, resolve_db
 from sim_ctrl.errors import PermanentError, SimCtrlError
 
 
+@documented(
+    exit_codes={
+        0: "done (also when nothing was left behind)",
+        1: "the backend or the store failed",
+        2: "bad input: no store at --db, an unknown --backend",
+    },
+    examples=[
+        "sim-ctrl cleanup --backend docker",
+        "sim-ctrl cleanup --db sqlite:///jobs.sqlite --backend local",
+    ],
+)
 def cleanup(
     backend: BackendOption = "local",
     db: DbOption = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing.")] = False,
 ) -> None:
     """Remove the leftovers of games whose runner died (their claims are no longer live)."""
     from sim_ctrl.cli.run import make_backend_factory
@@ -41,8 +50,7 @@ def cleanup(
         raise typer.Exit(1) from error
     finally:
         store.close()
-    if not quiet:
-        for line in removed:
-            typer.echo(f"cleanup: removed {line}")
-        if not removed:
-            typer.echo(f"cleanup: nothing left behind on the {backend} backend")
+    for line in removed:
+        say(f"cleanup: removed {line}")
+    if not removed:
+        say(f"cleanup: nothing left behind on the {backend} backend")
