@@ -14,6 +14,9 @@ ENV_DB = "SIM_CTRL_DB"
 ENV_TEMPLATES = "SIM_CTRL_TEMPLATES"
 ENV_BACKEND = "SIM_CTRL_BACKEND"
 ENV_LOGS = "SIM_CTRL_LOGS"
+ENV_IMAGE_TAG = "SIM_CTRL_IMAGE_TAG"
+"""Docker backend: run the sim-ctrl images' `latest` as this tag (scripts/build-images
+prints it: a content hash of the sources), so a run uses exactly the images built."""
 
 MAX_TRIES = 3
 """Attempts per job before it is `failed` (DESIGN: up to three tries)."""
@@ -34,6 +37,9 @@ GAME_TIMEOUT_SECONDS = 300.0
 """Wall seconds a game may take before the attempt counts as failed (a lockstep
 game takes about a second; a realtime game at scale 1 needs 20 minutes: raise it)."""
 TEARDOWN_TIMEOUT_SECONDS = 10.0
+DOCKER_API_TIMEOUT_SECONDS = 60.0
+"""Wall seconds one Docker engine API call may take before it counts as a failure
+(a busy engine on two cores can take seconds to create a container)."""
 """Wall seconds a backend waits for containers to stop before killing them."""
 WATCHDOG_POLL_SECONDS = 0.5
 """Wall seconds between the checks of a local game's process that its runner lives

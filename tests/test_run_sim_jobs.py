@@ -406,10 +406,10 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
     assert not leftovers("sim-t-00000", runner)
 
 
-def test_backends_that_do_not_exist_yet_are_a_clear_error(tmp_path: Path, db: str) -> None:
-    result = cli.invoke(app, ["--db", db, "--backend", "docker"])
+def test_an_unknown_backend_is_a_clear_error(tmp_path: Path, db: str) -> None:
+    result = cli.invoke(app, ["--db", db, "--backend", "podman"])
     assert result.exit_code == 2
-    assert "not available yet" in result.output
+    assert "unknown backend 'podman'; choose local, docker or kubernetes" in result.output
 
 
 def test_a_db_with_no_store_there_is_an_error_and_creates_nothing(tmp_path: Path) -> None:

@@ -103,7 +103,8 @@ BackendOption = Annotated[
     typer.Option(
         "--backend",
         envvar=ENV_BACKEND,
-        help="local or kubernetes (docker: not available yet).",
+        help="local (processes), docker (containers; scripts/build-images first) "
+        "or kubernetes.",
     ),
 ]
 

@@ -37,6 +37,7 @@ from sim_ctrl.cli.options import (
 )
 from sim_ctrl.config import (
     ENV_IMAGE_PULL_SECRETS,
+    ENV_IMAGE_TAG,
     ENV_KUBE_CONTEXT,
     ENV_KUBE_UNSCHEDULABLE_SECONDS,
     ENV_LOGS,
@@ -66,7 +67,6 @@ from sim_ctrl.runner.progress import ProgressLine
 
 log = logging.getLogger(__name__)
 
-BACKENDS_LATER = ("docker",)
 EXIT_BAD_INPUT = 2
 
 
@@ -104,13 +104,15 @@ def make_backend_factory(
             return KubernetesBackend(logs_dir, settings)
 
         return kube
-    if name in BACKENDS_LATER:
-        raise typer.BadParameter(
-            f"the {name} backend is not available yet; use --backend local or kubernetes",
-            param_hint="--backend",
-        )
+    if name == "docker":
+        from sim_ctrl.runner.backends.docker import DockerBackend
+
+        def in_docker() -> Backend:
+            return DockerBackend(logs_dir=logs_dir, image_tag=os.environ.get(ENV_IMAGE_TAG))
+
+        return in_docker
     raise typer.BadParameter(
-        f"unknown backend {name!r}; choose local or kubernetes (docker is coming)",
+        f"unknown backend {name!r}; choose local, docker or kubernetes",
         param_hint="--backend",
     )
 

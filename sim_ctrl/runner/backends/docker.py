@@ -1,0 +1,607 @@
+"""The Docker backend: a game's pods as containers of a Docker engine.
+
+`run-sim-jobs --backend docker` (DESIGN "Backends"); the only module that
+imports the docker SDK. The pod plans come from `backends.pods`; this module
+only decides how to start, watch and stop them:
+
+- networks: one per game for the sim pod and one per team colour, all
+  `internal` (no way out of the machine). The sim pod (every pod that is not
+  a team's) joins every network of its game, a team's pods only their own
+  colour's, so a team reaches the refbox and nothing of the other team or of
+  another game (the Docker counterpart of a NetworkPolicy);
+- a pod is an infra container that holds the pod's network namespace, its
+  hostname and, on every network it joins, the aliases of every Service whose
+  selector matches it (all DNS forms: `refbox`, `refbox.<ns>`, ...); the
+  pod's containers join it with `network_mode=container:<infra>`;
+- a container gets its manifest's command, args, env, working dir and
+  limits (`nano_cpus`, `mem_limit` without swap); volume files (Secrets)
+  are bind-mounted read-only from a folder of the game, one copy per
+  container; team containers run as user 10001 with a read-only root
+  filesystem (a small tmpfs at /tmp), no capabilities, no new privileges
+  and a pids limit;
+- everything carries labels: job, namespace, claim digest, runner and store
+  (`GameContext`), so `cleanup` finds the leftovers of dead claims;
+- `wait` polls the game's container states (one list call per poll); a
+  container killed for its memory limit is reported with reason OOMKilled;
+  `teardown` removes containers and networks (force: a finished game has
+  nothing to say on SIGTERM), and keeps the logs under `logs_dir` first
+  when asked.
+
+Errors: an unreachable engine is a `TemporaryError` that says how to point
+at one (DOCKER_HOST); a missing image a `PermanentError` naming it and
+`scripts/build-images`; anything else the engine refuses a `TemporaryError`.
+
+Called by the controller through the `Backend` interface; `image_tag` pins
+the sim-ctrl images' `latest` to a content-hash tag (scripts/build-images).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import docker
+import docker.errors
+import requests.exceptions
+
+from sim_ctrl.config import DOCKER_API_TIMEOUT_SECONDS, TEARDOWN_TIMEOUT_SECONDS
+from sim_ctrl.errors import PermanentError, TemporaryError
+from sim_ctrl.runner.backends import pods
+from sim_ctrl.runner.backends.base import (
+    Backend,
+    ClaimIsLive,
+    ContainerOutcome,
+    GameContext,
+    Handle,
+    Manifest,
+    WaitOutcome,
+)
+
+log = logging.getLogger(__name__)
+
+LABEL = "sim-ctrl"
+"""Every object this backend creates has the label sim-ctrl=1 and the ones below."""
+LABEL_JOB = "sim-ctrl/job-name"
+LABEL_NAMESPACE = "sim-ctrl/namespace"
+LABEL_CLAIM = "sim-ctrl/claim"
+LABEL_RUNNER = "sim-ctrl/runner"
+LABEL_STORE = "sim-ctrl/store"
+LABEL_POD = "sim-ctrl/pod"
+LABEL_CONTAINER = "sim-ctrl/container"
+"""The manifest's container name; the infra container of a pod has none."""
+TEAM_USER = "10001:10001"
+"""The user a team's containers run as (the templates' securityContext too)."""
+TEAM_TMPFS = {"/tmp": "rw,nosuid,nodev,size=64m,mode=1777"}
+"""Writable scratch for a team container whose root filesystem is read-only."""
+TEAM_PIDS_LIMIT = 512
+"""Processes a team container may have (no fork bomb takes the machine)."""
+INFRA_COMMAND = ["sleep", "infinity"]
+"""What an infra container runs: nothing, it only holds the pod's network namespace."""
+INFRA_MEMORY = 32 * 2**20
+"""Bytes an infra container may use."""
+POLL_SECONDS = 0.05
+"""Wall seconds between two looks at the game's container states in `wait`."""
+SIM_IMAGES = frozenset({"sim-ctrl/rcll-sim", "sim-ctrl/agent", "sim-ctrl/controller"})
+"""The project's images (scripts/build-images); `image_tag` applies to these only."""
+
+
+@dataclass
+class _Container:
+    pod: str
+    name: str
+    id: str
+    team: bool
+    outcome: ContainerOutcome | None = None
+    """Set once the container has ended (then it never changes)."""
+
+    @property
+    def key(self) -> str:
+        return f"{self.pod}/{self.name}"
+
+
+@dataclass(eq=False)
+class DockerHandle(Handle):
+    context: GameContext
+    networks: list[str] = field(default_factory=list)
+    infra: list[str] = field(default_factory=list)
+    containers: list[_Container] = field(default_factory=list)
+    files_dir: Path | None = None
+    torn_down: bool = False
+
+
+class DockerBackend(Backend):
+    """Runs each pod as containers of a Docker engine (see the module docstring).
+
+    Args:
+        base_url: the engine (default: DOCKER_HOST, else the default socket).
+        logs_dir: keep each game's container logs in `<logs_dir>/<namespace>/`.
+        image_tag: run the sim-ctrl images' `latest` as this tag instead.
+        infra_image: the image of the infra containers (needs `sleep`).
+        teardown_timeout: wall seconds for removing a game.
+        poll_seconds: wall seconds between state polls in `wait`.
+    """
+
+    name = "docker"
+
+    def __init__(
+        self,
+        base_url: str | None = None,
+        *,
+        logs_dir: Path | None = None,
+        image_tag: str | None = None,
+        infra_image: str = "sim-ctrl/rcll-sim:latest",
+        teardown_timeout: float = TEARDOWN_TIMEOUT_SECONDS,
+        poll_seconds: float = POLL_SECONDS,
+    ):
+        self.base_url = base_url or os.environ.get("DOCKER_HOST") or "unix:///var/run/docker.sock"
+        self.logs_dir = logs_dir
+        self.image_tag = image_tag
+        self.infra_image = self.image_name(infra_image)
+        self.teardown_timeout = teardown_timeout
+        self.poll_seconds = poll_seconds
+        self._api: docker.APIClient | None = None
+        self._lock = threading.Lock()
+        self._known_images: set[str] = set()
+
+    # ---- the interface ------------------------------------------------------------
+    def launch(self, objects: list[Manifest], context: GameContext) -> DockerHandle:
+        """Create the game's networks, infra containers and containers, and start them.
+
+        Raises:
+            PermanentError: see `pods.plan_game`; an image the engine does not have.
+            TemporaryError: the engine is unreachable or refused to create something.
+        """
+        plan = pods.plan_game(objects, context)
+        for container in plan.containers:
+            self._require_image(self.image_name(container.image), container)
+        self._require_image(self.infra_image, None)
+        handle = DockerHandle(context)
+        try:
+            self._launch(plan, objects, handle)
+        except BaseException:
+            self.teardown(handle)
+            raise
+        log.info(
+            "%s: started %d containers in %d pods on %s",
+            context.namespace,
+            len(handle.containers),
+            len(handle.infra),
+            ", ".join(handle.networks),
+        )
+        return handle
+
+    def wait(self, handle: Handle, sufficient_containers: list[str], timeout: float) -> WaitOutcome:
+        """Poll until every sufficient container ended (all containers if none are named).
+
+        Raises:
+            PermanentError: a sufficient container names no container of the game.
+            TemporaryError: the engine failed.
+        """
+        own = self._own(handle)
+        targets = _match(own, sufficient_containers)
+        deadline = time.monotonic() + max(0.0, timeout)
+        while True:
+            self._refresh(own)
+            finished = all(c.outcome is not None for c in targets)
+            now = time.monotonic()
+            if finished or now >= deadline:
+                break
+            time.sleep(min(self.poll_seconds, deadline - now))
+        return WaitOutcome(
+            finished=finished,
+            timed_out=not finished,
+            containers=[
+                c.outcome or ContainerOutcome(c.pod, c.name, "running") for c in own.containers
+            ],
+        )
+
+    def logs(self, handle: Handle, pod: str, container: str) -> str:
+        """The container's stdout and stderr so far; "" when it is gone."""
+        own = self._own(handle)
+        for entry in own.containers:
+            if (entry.pod, entry.name) == (pod, container):
+                return self._logs(entry.id)
+        return ""
+
+    def teardown(self, handle: Handle) -> None:
+        """Remove the game's containers, infra containers, networks and files.
+
+        Safe to call twice; never raises for what is already gone (other
+        failures are logged: `cleanup` removes what is left).
+        """
+        own = self._own(handle)
+        if own.torn_down:
+            return
+        own.torn_down = True
+        try:
+            if self.logs_dir is not None:
+                self._keep_logs(own)
+            self._remove_containers([c.id for c in own.containers])
+            self._remove_containers(own.infra)
+            for network in own.networks:
+                self._remove_network(network)
+        except TemporaryError as error:
+            log.error(
+                "%s: teardown incomplete (cleanup removes the rest): %s",
+                own.context.namespace,
+                error,
+            )
+        finally:
+            if own.files_dir is not None:
+                shutil.rmtree(own.files_dir, ignore_errors=True)
+        log.debug("%s: torn down", own.context.namespace)
+
+    def cleanup(self, store: str, is_live: ClaimIsLive) -> list[str]:
+        """Remove containers, networks and files of `store`'s games whose claims are dead."""
+        api = self._client()
+        filters = {"label": [f"{LABEL_STORE}={store}"]}
+        with self._errors("list the containers of dead claims"):
+            containers = api.containers(all=True, filters=filters)
+            networks = api.networks(filters=filters)
+        games: dict[tuple[str, str, str], tuple[list[str], list[str]]] = {}
+        for entry in containers:
+            games.setdefault(_game_key(entry.get("Labels") or {}), ([], []))[0].append(entry["Id"])
+        for entry in networks:
+            games.setdefault(_game_key(entry.get("Labels") or {}), ([], []))[1].append(entry["Id"])
+        removed = []
+        for (job_name, claim, namespace), (ids, nets) in sorted(games.items()):
+            if not claim or is_live(job_name, claim):
+                continue
+            self._remove_containers(ids)
+            for network in nets:
+                self._remove_network(network)
+            for folder in Path(tempfile.gettempdir()).glob(f"sim-ctrl-docker-{namespace}-*"):
+                shutil.rmtree(folder, ignore_errors=True)
+            removed.append(
+                f"{namespace} ({job_name}): {len(ids)} container(s), {len(nets)} network(s)"
+            )
+        return removed
+
+    # ---- naming ---------------------------------------------------------------------
+    def image_name(self, image: str) -> str:
+        """The image to run: the sim-ctrl images' `latest` (or no tag) as `image_tag`."""
+        if not self.image_tag or pods.image_repository(image) not in SIM_IMAGES:
+            return image
+        name, _, tag = image.rpartition(":")
+        if "/" in tag or not name:  # no tag: the colon was a registry port, or none at all
+            name, tag = image, ""
+        return f"{name}:{self.image_tag}" if tag in ("", "latest") else image
+
+    # ---- launching ------------------------------------------------------------------
+    def _launch(self, plan: pods.GamePlan, objects: list[Manifest], handle: DockerHandle) -> None:
+        context = handle.context
+        labels = _labels(context)
+        colors = sorted({p.team_color or "team" for p in plan.pods if p.is_team})
+        wanted = {"sim": f"{context.namespace}-sim"}
+        wanted.update({color: f"{context.namespace}-{color}" for color in colors})
+        api = self._client()
+        for network in wanted.values():
+            with self._errors(f"create network {network}"):
+                made = api.create_network(
+                    network, driver="bridge", internal=True, labels=labels, check_duplicate=True
+                )
+            handle.networks.append(made["Id"])
+        ips: dict[str, str] = {}
+        infra_of: dict[str, str] = {}
+        for pod in plan.pods:
+            joins = [wanted[pod.team_color or "team"]] if pod.is_team else list(wanted.values())
+            infra_id = self._start_infra(pod, plan.aliases(pod), joins, labels, handle)
+            infra_of[pod.name] = infra_id
+            ips[pod.name] = self._ip_of(infra_id, joins[0])
+        # Planned again now that the pods' IPs are known (fieldRef status.podIP).
+        plan = pods.plan_game(objects, context, pod_ip=lambda pod: ips.get(pod, ""))
+        for pod in plan.pods:
+            for container in pod.containers:
+                handle.containers.append(
+                    self._create(pod, container, infra_of[pod.name], labels, handle)
+                )
+        for entry in handle.containers:
+            with self._errors(f"start container {entry.key}"):
+                api.start(entry.id)
+
+    def _start_infra(
+        self,
+        pod: pods.PodPlan,
+        aliases: list[str],
+        networks: list[str],
+        labels: dict[str, str],
+        handle: DockerHandle,
+    ) -> str:
+        api = self._client()
+        name = f"{handle.context.namespace}-{pod.name}"
+        endpoint = api.create_endpoint_config(aliases=aliases or None)
+        host_config = api.create_host_config(
+            network_mode=networks[0],
+            read_only=True,
+            cap_drop=["ALL"],
+            security_opt=["no-new-privileges"],
+            mem_limit=INFRA_MEMORY,
+            memswap_limit=INFRA_MEMORY,
+            init=True,
+        )
+        with self._errors(f"create the infra container of pod {pod.name}"):
+            created = api.create_container(
+                self.infra_image,
+                command=INFRA_COMMAND,
+                entrypoint=[],
+                name=name,
+                hostname=pod.hostname[:63],
+                user="65534:65534",
+                labels={**labels, LABEL_POD: pod.name},
+                host_config=host_config,
+                networking_config=api.create_networking_config({networks[0]: endpoint}),
+            )
+        handle.infra.append(created["Id"])
+        with self._errors(f"connect pod {pod.name} to its networks"):
+            for network in networks[1:]:
+                api.connect_container_to_network(created["Id"], network, aliases=aliases or None)
+            api.start(created["Id"])
+        return str(created["Id"])
+
+    def _ip_of(self, container_id: str, network: str) -> str:
+        with self._errors("inspect an infra container"):
+            info = self._client().inspect_container(container_id)
+        return str(
+            ((info["NetworkSettings"]["Networks"] or {}).get(network) or {}).get("IPAddress", "")
+        )
+
+    def _create(
+        self,
+        pod: pods.PodPlan,
+        container: pods.ContainerPlan,
+        infra_id: str,
+        labels: dict[str, str],
+        handle: DockerHandle,
+    ) -> _Container:
+        api = self._client()
+        binds = self._write_files(pod, container, handle)
+        limits: dict[str, Any] = {}
+        if container.cpu_limit is not None:
+            limits["nano_cpus"] = int(container.cpu_limit * 1e9)
+        if container.memory_limit is not None:
+            limits["mem_limit"] = container.memory_limit
+            limits["memswap_limit"] = container.memory_limit  # no swap beyond the limit
+        team = (
+            {
+                "read_only": True,
+                "tmpfs": {
+                    **TEAM_TMPFS,
+                    **{path: "rw,size=256m" for path in container.scratch_dirs},
+                },
+                "pids_limit": TEAM_PIDS_LIMIT,
+            }
+            if pod.is_team
+            else {"tmpfs": {path: "rw" for path in container.scratch_dirs} or None}
+        )
+        host_config = api.create_host_config(
+            network_mode=f"container:{infra_id}",
+            cap_drop=["ALL"],
+            security_opt=["no-new-privileges"],
+            binds=binds or None,
+            **limits,
+            **team,
+        )
+        name = f"{handle.context.namespace}-{pod.name}-{container.name}"
+        with self._errors(f"create container {container.key}"):
+            created = api.create_container(
+                self.image_name(container.image),
+                command=container.args or None,
+                entrypoint=container.command or None,
+                environment=container.env,
+                working_dir=container.working_dir or None,
+                name=name,
+                user=TEAM_USER if pod.is_team else None,
+                labels={**labels, LABEL_POD: pod.name, LABEL_CONTAINER: container.name},
+                host_config=host_config,
+            )
+        return _Container(pod.name, container.name, str(created["Id"]), pod.is_team)
+
+    def _write_files(
+        self, pod: pods.PodPlan, container: pods.ContainerPlan, handle: DockerHandle
+    ) -> list[str]:
+        """The container's volume files on the host, bind-mounted read-only (one copy each)."""
+        if not container.files:
+            return []
+        if handle.files_dir is None:
+            handle.files_dir = Path(
+                tempfile.mkdtemp(prefix=f"sim-ctrl-docker-{handle.context.namespace}-")
+            )
+        folder = handle.files_dir / f"{pod.name}.{container.name}"
+        folder.mkdir(mode=0o700)
+        uid, gid = (int(part) for part in TEAM_USER.split(":")) if pod.is_team else (0, 0)
+        binds = []
+        for number, mounted in enumerate(container.files):
+            path = folder / str(number)
+            descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o400)
+            with os.fdopen(descriptor, "wb") as out:
+                out.write(mounted.content)
+            try:  # readable by the container's user only
+                os.chown(path, uid, gid)
+            except PermissionError:  # a runner that is not root: readable by anyone mounting it
+                os.chmod(path, 0o444)
+            binds.append(f"{path}:{mounted.path}:ro")
+        return binds
+
+    def _require_image(self, image: str, container: pods.ContainerPlan | None) -> None:
+        if image in self._known_images:
+            return
+        api = self._client()
+        try:
+            api.inspect_image(image)
+        except docker.errors.ImageNotFound as error:
+            user = f"container {container.key}" if container else "the infra containers"
+            hint = (
+                "build it with scripts/build-images"
+                if pods.image_repository(image) in SIM_IMAGES
+                else "build, pull or load it into that engine"
+            )
+            raise PermanentError(
+                f"image {image} ({user}) is not in the Docker engine at {self.base_url}: {hint}"
+            ) from error
+        except (docker.errors.DockerException, requests.exceptions.RequestException) as error:
+            raise self._unreachable(error) from error
+        self._known_images.add(image)
+
+    # ---- watching -------------------------------------------------------------------
+    def _refresh(self, handle: DockerHandle) -> None:
+        """One list call for the game's states; an inspect for each container that just ended."""
+        if all(c.outcome is not None for c in handle.containers):
+            return
+        api = self._client()
+        with self._errors("list the game's containers"):
+            listed = api.containers(
+                all=True, filters={"label": [f"{LABEL_NAMESPACE}={handle.context.namespace}"]}
+            )
+        states = {entry["Id"]: entry for entry in listed}
+        for container in handle.containers:
+            if container.outcome is not None:
+                continue
+            entry = states.get(container.id)
+            if entry is None:
+                container.outcome = ContainerOutcome(
+                    container.pod, container.name, "terminated", 137, "removed"
+                )
+            elif entry.get("State") in ("exited", "dead"):
+                container.outcome = self._ended(container)
+
+    def _ended(self, container: _Container) -> ContainerOutcome:
+        with self._errors(f"inspect container {container.key}"):
+            state = self._client().inspect_container(container.id)["State"]
+        code = int(state.get("ExitCode", -1))
+        if state.get("OOMKilled"):
+            reason = "OOMKilled"
+        elif code == 0:
+            reason = "Completed"
+        else:
+            reason = state.get("Error") or "Error"
+        return ContainerOutcome(container.pod, container.name, "terminated", code, reason)
+
+    def _logs(self, container_id: str) -> str:
+        try:
+            raw = self._client().logs(container_id, stdout=True, stderr=True)
+        except docker.errors.NotFound:
+            return ""
+        except (docker.errors.DockerException, requests.exceptions.RequestException) as error:
+            raise TemporaryError(f"cannot read container logs: {error}") from error
+        return raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
+
+    def _keep_logs(self, handle: DockerHandle) -> None:
+        assert self.logs_dir is not None
+        folder = self.logs_dir / handle.context.namespace
+        again = 1
+        while folder.exists():
+            again += 1
+            folder = self.logs_dir / f"{handle.context.namespace}.{again}"
+        for container in handle.containers:
+            path = folder / container.pod / f"{container.name}.log"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(self._logs(container.id), encoding="utf-8")
+
+    # ---- removing -------------------------------------------------------------------
+    def _remove_containers(self, ids: list[str]) -> None:
+        if not ids:
+            return
+        api = self._client()
+
+        def remove(container_id: str) -> None:
+            try:
+                api.remove_container(container_id, force=True, v=True)
+            except docker.errors.NotFound:
+                pass
+            except docker.errors.APIError as error:
+                if "already in progress" not in str(error):
+                    raise
+
+        with self._errors("remove containers"), ThreadPoolExecutor(max_workers=4) as pool:
+            for result in [pool.submit(remove, i) for i in ids]:
+                result.result()
+
+    def _remove_network(self, network: str) -> None:
+        try:
+            self._client().remove_network(network)
+        except docker.errors.NotFound:
+            pass
+        except (docker.errors.DockerException, requests.exceptions.RequestException) as error:
+            raise TemporaryError(f"cannot remove network {network}: {error}") from error
+
+    # ---- the engine -----------------------------------------------------------------
+    def _client(self) -> docker.APIClient:
+        with self._lock:
+            if self._api is None:
+                try:
+                    self._api = docker.APIClient(
+                        base_url=self.base_url, version="auto", timeout=DOCKER_API_TIMEOUT_SECONDS
+                    )
+                except (docker.errors.DockerException, requests.exceptions.RequestException) as e:
+                    raise self._unreachable(e) from e
+            return self._api
+
+    def _unreachable(self, error: Exception) -> TemporaryError:
+        return TemporaryError(
+            f"cannot reach the Docker engine at {self.base_url} ({error}): start dockerd, or "
+            "point DOCKER_HOST at a running engine (scripts/docker-engine starts one)"
+        )
+
+    @contextlib.contextmanager
+    def _errors(self, what: str) -> Iterator[None]:
+        try:
+            yield
+        except docker.errors.ImageNotFound as error:
+            raise PermanentError(f"cannot {what}: {error.explanation or error}") from error
+        except docker.errors.APIError as error:
+            raise TemporaryError(
+                f"the Docker engine refused to {what}: {error.explanation or error}"
+            ) from error
+        except (docker.errors.DockerException, requests.exceptions.RequestException) as error:
+            raise self._unreachable(error) from error
+
+    @staticmethod
+    def _own(handle: Handle) -> DockerHandle:
+        if not isinstance(handle, DockerHandle):
+            raise TypeError(f"not a docker backend handle: {handle!r}")
+        return handle
+
+
+def _labels(context: GameContext) -> dict[str, str]:
+    return {
+        LABEL: "1",
+        LABEL_JOB: context.job_name,
+        LABEL_NAMESPACE: context.namespace,
+        LABEL_CLAIM: context.claim,
+        LABEL_RUNNER: context.runner,
+        LABEL_STORE: context.store,
+    }
+
+
+def _game_key(labels: dict[str, str]) -> tuple[str, str, str]:
+    return (
+        labels.get(LABEL_JOB, ""),
+        labels.get(LABEL_CLAIM, ""),
+        labels.get(LABEL_NAMESPACE, ""),
+    )
+
+
+def _match(handle: DockerHandle, names: list[str]) -> list[_Container]:
+    if not names:
+        return list(handle.containers)
+    targets = []
+    for name in names:
+        matches = [c for c in handle.containers if name in (c.key, c.name)]
+        if not matches:
+            known = ", ".join(c.key for c in handle.containers)
+            raise PermanentError(
+                f"sufficient container {name!r} is not in the game (containers: {known}): "
+                "fix sufficient_containers in the game template"
+            )
+        targets.extend(matches)
+    return targets
