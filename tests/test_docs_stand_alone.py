@@ -1,7 +1,7 @@
 """Nothing in the project points to documents its users do not have: the
 development notes outside the repository or the sections of the original
 project's paper. The project's own docs (docs/rules.md, docs/protocol.md,
-README.md, templates/README.md) are where such references go."""
+README.md, sim_ctrl/templates/README.md) are where such references go."""
 
 from __future__ import annotations
 

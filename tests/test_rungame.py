@@ -1,4 +1,4 @@
-"""run-game, the per-game controller of the sim pod (templates/README.md): waits for the
+"""run-game, the per-game controller of the sim pod (sim_ctrl/templates/README.md): waits for the
 agents, starts the game, prints the report; exit codes scripts can trust."""
 
 from __future__ import annotations

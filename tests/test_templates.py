@@ -342,7 +342,7 @@ def test_robot_pods_keep_the_seed_limits(templates: Path) -> None:
     for pod in robots:
         (robot,) = pod["spec"]["containers"]
         limits = robot["resources"]["limits"]
-        # templates/README.md: at most a single core and 1.5 GB of memory per robot pod
+        # sim_ctrl/templates/README.md: at most a single core and 1.5 GB of memory per robot pod
         assert quantity(limits["cpu"]) <= 1
         assert quantity(limits["memory"]) <= Decimal("1.5") * 2**30
         assert robot["image"] == "myteam/robot:1"

@@ -57,7 +57,7 @@ log = logging.getLogger(__name__)
 # CLI) without rendering anything.
 
 PARAMETER_TEMPLATE = "game.yaml.j2"
-"""The parameter template create-sim-job renders unless told otherwise (templates/README.md)."""
+"""The parameter template create-sim-job renders unless told otherwise (sim_ctrl/templates/README.md)."""
 TEAM_PREFIX = "team-"
 TEAM_SUFFIX = ".j2"
 MANIFEST_SUFFIX = ".yaml.j2"
@@ -126,7 +126,7 @@ class TemplateRenderer:
             raise TemplateError(f"no templates folder {self.templates_dir}")
         self.kubernetes_version = kubernetes_version
         # Jinja's default syntax settings (no trim_blocks), as rc11-sim-ctrl's
-        # templates expect (templates/README.md: Jinja "in the default configuration").
+        # templates expect (sim_ctrl/templates/README.md: Jinja "in the default configuration").
         import jinja2
 
         self.env = jinja2.Environment(
@@ -576,7 +576,7 @@ def _validator(desired: str, kind: str, api_version: str, what: str) -> _Checker
 
 
 def _parameters_from_docs(name: str, docs: list[Any]) -> list[TemplateParameter]:
-    """Check the parameter document's structure (templates/README.md) and read its entries."""
+    """Check the parameter document's structure (sim_ctrl/templates/README.md) and read its entries."""
     if len(docs) != 2:
         raise TemplateError(
             f"{name} must render two YAML documents (metadata, then parameters), not {len(docs)}"

@@ -17,7 +17,7 @@ from typing import Any
 DEFAULT_PORT = 4444
 """rc11-sim-ctrl's refbox service port."""
 DEFAULT_KEY = "randomkey"
-"""The crypto key a team fragment gets when it sets none (templates/README.md)."""
+"""The crypto key a team fragment gets when it sets none (sim_ctrl/templates/README.md)."""
 ENV_PREFIX = "RCLL_REFBOX_"
 
 

@@ -90,7 +90,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 REPORT_CONTAINER = "run-game"
-"""The container whose output ends with the game report (templates/README.md)."""
+"""The container whose output ends with the game report (sim_ctrl/templates/README.md)."""
 WAIT_SLICE_SECONDS = 0.1
 """Wall seconds per backend.wait call: how quickly a crash or an abort is noticed."""
 LOG_TAIL_LINES = 4

@@ -3,7 +3,7 @@
 A backend gets the rendered Kubernetes objects of one game (Pods, Services,
 ConfigMaps as plain dicts) and runs them: `launch` starts everything and
 returns a handle, `wait` blocks until the `sufficient_containers`
-(templates/README.md: the game is over when those have terminated) have ended or a timeout
+(sim_ctrl/templates/README.md: the game is over when those have terminated) have ended or a timeout
 passes, `logs` returns a container's output, `teardown` stops and removes
 whatever is left and always runs. `cleanup` removes what games of dead
 claims left behind (a runner killed with SIGKILL never tears down): the
