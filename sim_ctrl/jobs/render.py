@@ -57,7 +57,8 @@ log = logging.getLogger(__name__)
 # CLI) without rendering anything.
 
 PARAMETER_TEMPLATE = "game.yaml.j2"
-"""The parameter template create-sim-job renders unless told otherwise (sim_ctrl/templates/README.md)."""
+"""The parameter template create-sim-job renders unless told otherwise
+(sim_ctrl/templates/README.md)."""
 TEAM_PREFIX = "team-"
 TEAM_SUFFIX = ".j2"
 MANIFEST_SUFFIX = ".yaml.j2"
@@ -576,7 +577,7 @@ def _validator(desired: str, kind: str, api_version: str, what: str) -> _Checker
 
 
 def _parameters_from_docs(name: str, docs: list[Any]) -> list[TemplateParameter]:
-    """Check the parameter document's structure (sim_ctrl/templates/README.md) and read its entries."""
+    """Check the parameter document's structure (sim_ctrl/templates/README.md); read its entries."""
     if len(docs) != 2:
         raise TemplateError(
             f"{name} must render two YAML documents (metadata, then parameters), not {len(docs)}"
