@@ -7,11 +7,16 @@
 # base of scripts/make-base-image.
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE} AS build
-COPY wheels/ /wheels/
-# pip runs from its own wheel, so the venv needs no ensurepip (15 s faster per build).
+# The dependencies first, in a layer of their own: a change of sim_ctrl's sources
+# rebuilds only the last step. pip runs from its own wheel, so the venv needs no
+# ensurepip (15 s faster per build).
+COPY deps/ /wheels/deps/
 RUN python3 -m venv --without-pip /opt/sim-ctrl \
- && /opt/sim-ctrl/bin/python3 "$(ls /wheels/pip-*.whl)/pip" install --quiet --no-index \
-      --no-warn-script-location --find-links /wheels sim_ctrl
+ && /opt/sim-ctrl/bin/python3 "$(ls /wheels/deps/pip-*.whl)/pip" install --quiet --no-index \
+      --no-warn-script-location --find-links /wheels/deps /wheels/deps/*.whl
+COPY sim_ctrl/ /wheels/sim_ctrl/
+RUN /opt/sim-ctrl/bin/python3 "$(ls /wheels/deps/pip-*.whl)/pip" install --quiet --no-index \
+      --no-warn-script-location --no-deps /wheels/sim_ctrl/*.whl
 
 FROM ${BASE_IMAGE}
 COPY --from=build /opt/sim-ctrl /opt/sim-ctrl

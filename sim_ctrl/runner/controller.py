@@ -323,6 +323,8 @@ def _worker(
                     shutdown.stop_claiming.wait(IDLE_POLL_SECONDS)
                     continue
                 break
+            if claim.job.tries > 1:  # an earlier try may have left something (a killed runner)
+                _cleanup(store, lambda: backend)
             run.game_started()
             outcome = run_job(
                 store,

@@ -113,7 +113,8 @@ class _Container:
 class DockerHandle(Handle):
     context: GameContext
     networks: list[str] = field(default_factory=list)
-    infra: list[str] = field(default_factory=list)
+    infra: dict[str, str] = field(default_factory=dict)
+    """Pod name -> its infra container."""
     containers: list[_Container] = field(default_factory=list)
     files_dir: Path | None = None
     torn_down: bool = False
@@ -227,7 +228,7 @@ class DockerBackend(Backend):
             if self.logs_dir is not None:
                 self._keep_logs(own)
             self._remove_containers([c.id for c in own.containers])
-            self._remove_containers(own.infra)
+            self._remove_containers(list(own.infra.values()))
             for network in own.networks:
                 self._remove_network(network)
         except TemporaryError as error:
@@ -341,7 +342,7 @@ class DockerBackend(Backend):
                 host_config=host_config,
                 networking_config=api.create_networking_config({networks[0]: endpoint}),
             )
-        handle.infra.append(created["Id"])
+        handle.infra[pod.name] = created["Id"]
         with self._errors(f"connect pod {pod.name} to its networks"):
             for network in networks[1:]:
                 api.connect_container_to_network(created["Id"], network, aliases=aliases or None)

@@ -1,0 +1,321 @@
+"""The Docker backend against a real engine (`docker_engine` in conftest.py):
+isolation between teams, games and the outside; what a team container can
+see of the keys; resource limits and OOMKilled; a missing image; cleanup of
+a dead claim. The containers run the project's images; probes run inside
+them with `docker exec`. No traffic leaves the machine: the only addresses
+tried are the games' own containers and this machine's own address.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import textwrap
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from conftest import DockerEngine
+
+from sim_ctrl.config import default_templates_dir
+from sim_ctrl.errors import PermanentError
+from sim_ctrl.jobs.render import TemplateRenderer
+from sim_ctrl.runner.backends.base import GameContext
+from sim_ctrl.runner.backends.docker import LABEL_NAMESPACE, DockerBackend, DockerHandle
+
+AGENT = "sim-ctrl/agent:latest"
+SERVE = textwrap.dedent(
+    """
+    import socket, sys
+    server = socket.create_server(("0.0.0.0", int(sys.argv[1])))
+    while True:
+        conn, _ = server.accept()
+        conn.sendall(sys.argv[2].encode() + b"\\n")
+        conn.close()
+    """
+)
+PROBE = textwrap.dedent(
+    """
+    import json, socket, sys
+    results = {}
+    for target in sys.argv[1:]:
+        host, port = target.rsplit(":", 1)
+        try:
+            with socket.create_connection((host, int(port)), timeout=2) as conn:
+                results[target] = conn.makefile().readline().strip() or "connected"
+        except OSError as error:
+            results[target] = "failed: " + type(error).__name__
+    print(json.dumps(results))
+    """
+)
+
+
+def pod(name: str, labels: dict[str, str], *containers: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "apiVersion": "v1",
+        "kind": "Pod",
+        "metadata": {"name": name, "labels": labels},
+        "spec": {"restartPolicy": "Never", "containers": list(containers)},
+    }
+
+
+def python(name: str, code: str, *args: str, **extra: Any) -> dict[str, Any]:
+    return {
+        "name": name,
+        "image": AGENT,
+        "command": ["python3", "-c", code],
+        "args": list(args),
+        **extra,
+    }
+
+
+SIM = {"app": "rcll-sim", "sim-ctrl/component": "sim"}
+
+
+def team(color: str) -> dict[str, str]:
+    return {"app": "agent", "sim-ctrl/component": "team", "sim-ctrl/team-color": color}
+
+
+REFBOX_SERVICE = {
+    "apiVersion": "v1",
+    "kind": "Service",
+    "metadata": {"name": "refbox"},
+    "spec": {"selector": {"app": "rcll-sim"}, "ports": [{"port": 4444, "targetPort": 4444}]},
+}
+
+
+def served_game(answer: str) -> list[dict[str, Any]]:
+    """A refbox stand-in behind Service refbox, a cyan pod serving too, an idle magenta pod."""
+    return [
+        REFBOX_SERVICE,
+        pod("rcll-sim", SIM, python("refbox", SERVE, "4444", f"refbox of {answer}")),
+        pod("agent-cyan", team("cyan"), python("agent", SERVE, "5000", f"cyan of {answer}")),
+        pod("agent-magenta", team("magenta"), python("agent", "import time; time.sleep(300)")),
+    ]
+
+
+def context(namespace: str, claim: str = "", store: str = "") -> GameContext:
+    return GameContext(f"T:{namespace}", namespace, claim, "test-runner", store)
+
+
+@pytest.fixture
+def backend(docker_engine: DockerEngine) -> Iterator[DockerBackend]:
+    """A backend whose games are torn down at the end of the test, also when it fails."""
+    docker_backend = DockerBackend(
+        docker_engine.host, image_tag=docker_engine.image_tag, teardown_timeout=5
+    )
+    handles: list[DockerHandle] = []
+    launch = docker_backend.launch
+
+    def tracked(objects: list[dict[str, Any]], game: GameContext) -> DockerHandle:
+        handle = launch(objects, game)
+        handles.append(handle)
+        return handle
+
+    docker_backend.launch = tracked  # type: ignore[method-assign]
+    yield docker_backend
+    for handle in handles:
+        docker_backend.teardown(handle)
+
+
+def container_id(handle: DockerHandle, pod_name: str) -> str:
+    (found,) = [c.id for c in handle.containers if c.pod == pod_name]
+    return found
+
+
+def pod_ip(engine: DockerEngine, handle: DockerHandle, pod_name: str) -> str:
+    networks = json.loads(
+        engine.docker(
+            "inspect", "--format", "{{json .NetworkSettings.Networks}}", handle.infra[pod_name]
+        )
+    )
+    return str(next(iter(networks.values()))["IPAddress"])
+
+
+def probe(
+    engine: DockerEngine, handle: DockerHandle, pod_name: str, *targets: str
+) -> dict[str, str]:
+    output = engine.docker("exec", container_id(handle, pod_name), "python3", "-c", PROBE, *targets)
+    return dict(json.loads(output))
+
+
+def own_address() -> str:
+    """This machine's own address (never anything outside it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
+        udp.connect(("10.255.255.255", 1))  # no packet is sent: this only picks a route
+        return str(udp.getsockname()[0])
+
+
+# ---- isolation -----------------------------------------------------------------------
+def test_a_team_reaches_its_refbox_only(
+    docker_engine: DockerEngine, backend: DockerBackend
+) -> None:
+    first = backend.launch(served_game("A"), context("sim-iso-a-1"))
+    second = backend.launch(served_game("B"), context("sim-iso-b-1"))
+    cyan = pod_ip(docker_engine, first, "agent-cyan")
+    other_refbox = pod_ip(docker_engine, second, "rcll-sim")
+    host = own_address()
+    results = probe(
+        docker_engine,
+        first,
+        "agent-magenta",
+        "refbox:4444",
+        "refbox.sim-iso-a-1.svc.cluster.local:4444",
+        f"{cyan}:5000",
+        "agent-cyan:5000",
+        f"{other_refbox}:4444",
+        f"{host}:22",
+    )
+    assert results["refbox:4444"] == "refbox of A"
+    assert results["refbox.sim-iso-a-1.svc.cluster.local:4444"] == "refbox of A"
+    for blocked in (f"{cyan}:5000", "agent-cyan:5000", f"{other_refbox}:4444", f"{host}:22"):
+        assert results[blocked].startswith("failed"), (blocked, results[blocked])
+    # The sim pod reaches both teams (it is on every network of its game).
+    assert probe(docker_engine, first, "rcll-sim", f"{cyan}:5000")[f"{cyan}:5000"] == "cyan of A"
+
+
+# ---- what a team container sees ------------------------------------------------------
+def rendered_game(namespace: str) -> list[dict[str, Any]]:
+    """The shipped greedy-vs-idle game, with the magenta agent waiting instead of playing."""
+    renderer = TemplateRenderer(default_templates_dir())
+    objects = renderer.render_game(
+        renderer.render_parameters("T", "greedy", "idle"),
+        namespace=namespace,
+        job_name="T:000001:greedy-vs-idle",
+        game_seed=1,
+        control_key="c0ntr0l" * 4,
+    )
+    for obj in objects:
+        if obj["kind"] == "Pod" and obj["metadata"]["name"] == "agent-magenta":
+            (agent,) = obj["spec"]["containers"]
+            agent["command"], agent["args"] = ["sleep", "300"], []
+    return objects
+
+
+SCAN = textwrap.dedent(
+    """
+    import os, sys
+    secrets = [s.encode() for s in sys.argv[1:]]
+    found = []
+    for pid in [p for p in os.listdir("/proc") if p.isdigit()]:
+        for part in ("environ", "cmdline"):
+            try:
+                data = open(f"/proc/{pid}/{part}", "rb").read()
+            except OSError:
+                continue
+            found += [f"/proc/{pid}/{part}" for s in secrets if s in data]
+    for top in [d for d in os.listdir("/") if d not in ("proc", "sys", "dev")]:
+        for folder, _, files in os.walk("/" + top):
+            for name in files:
+                path = os.path.join(folder, name)
+                try:
+                    with open(path, "rb") as f:
+                        data = f.read()
+                except OSError:
+                    continue
+                found += [path for s in secrets if s in data]
+    print("\\n".join(found) or "nothing")
+    """
+)
+
+
+def test_a_team_container_holds_its_own_key_and_nothing_else(
+    docker_engine: DockerEngine, backend: DockerBackend
+) -> None:
+    handle = backend.launch(rendered_game("sim-keys-1"), context("sim-keys-1"))
+    magenta = container_id(handle, "agent-magenta")
+    run = ["exec", magenta]
+    assert docker_engine.docker(*run, "cat", "/run/secrets/sim-ctrl/crypto_key") == "key-idle"
+    assert docker_engine.docker(*run, "id", "-u").strip() == "10001"
+    status = docker_engine.docker(*run, "cat", "/proc/self/status")
+    assert "CapEff:\t0000000000000000" in status
+    # The root filesystem is read-only.
+    refused = docker_engine.docker(*run, "sh", "-c", "touch /opt/x 2>&1 || echo refused")
+    assert refused.strip().endswith("refused")
+    # The other team's key and the controller key: in no process and no file.
+    found = docker_engine.docker(
+        *run, "python3", "-c", SCAN, "key-greedy", "c0ntr0l" * 4, timeout=300
+    )
+    assert found.strip() == "nothing"
+    # ... while the refbox has both team keys (from the Secrets, in its environment only).
+    env = json.loads(
+        docker_engine.docker("inspect", "--format", "{{json .Config.Env}}", _refbox(handle))
+    )
+    assert "RCLL_REFBOX_KEY_CYAN=key-greedy" in env and "RCLL_REFBOX_KEY_MAGENTA=key-idle" in env
+    magenta_env = json.loads(
+        docker_engine.docker("inspect", "--format", "{{json .Config.Env}}", magenta)
+    )
+    assert not [e for e in magenta_env if "key-" in e.partition("=")[2]]
+
+
+def _refbox(handle: DockerHandle) -> str:
+    (found,) = [c.id for c in handle.containers if c.key == "rcll-sim/refbox"]
+    return found
+
+
+# ---- resources -----------------------------------------------------------------------
+def test_limits_from_the_manifest_and_oom_killed(
+    docker_engine: DockerEngine, backend: DockerBackend
+) -> None:
+    hog = python(
+        "hog",
+        "x = bytearray(400 * 2**20); print(len(x))",
+        resources={"limits": {"cpu": "500m", "memory": "64Mi"}},
+    )
+    calm = python("calm", "print('fine')", resources={"limits": {"cpu": "1", "memory": "1536Mi"}})
+    handle = backend.launch(
+        [pod("robot-c1", team("cyan"), hog), pod("robot-c2", team("cyan"), calm)],
+        context("sim-limits-1"),
+    )
+    outcome = backend.wait(handle, [], 60)
+    assert outcome.finished
+    states = {c.key: (c.exit_code, c.reason) for c in outcome.containers}
+    assert states == {"robot-c1/hog": (137, "OOMKilled"), "robot-c2/calm": (0, "Completed")}
+    limits = {
+        c.key: docker_engine.docker(
+            "inspect", "--format", "{{.HostConfig.NanoCpus}} {{.HostConfig.Memory}}", c.id
+        ).split()
+        for c in handle.containers
+    }
+    assert limits == {
+        "robot-c1/hog": [str(500_000_000), str(64 * 2**20)],
+        "robot-c2/calm": [str(1_000_000_000), str(1536 * 2**20)],
+    }
+
+
+# ---- errors and cleanup -----------------------------------------------------------------
+def test_a_missing_image_is_a_permanent_error_naming_it(backend: DockerBackend) -> None:
+    game = served_game("A")
+    game[2]["spec"]["containers"][0]["image"] = "myteam/robot:does-not-exist"
+    with pytest.raises(
+        PermanentError,
+        match=r"image myteam/robot:does-not-exist \(container "
+        r"agent-cyan/agent\) is not in the Docker engine",
+    ):
+        backend.launch(game, context("sim-missing-1"))
+    tagless = DockerBackend(backend.base_url, image_tag="no-such-build")
+    with pytest.raises(
+        PermanentError, match=r"sim-ctrl/agent:no-such-build .*scripts/build-images"
+    ):
+        tagless.launch(served_game("A"), context("sim-missing-2"))
+
+
+def test_cleanup_removes_only_dead_claims_of_its_store(
+    docker_engine: DockerEngine, backend: DockerBackend
+) -> None:
+    dead = backend.launch(served_game("A"), context("sim-dead-1", "claim-1", "store-x"))
+    live = backend.launch(served_game("B"), context("sim-live-1", "claim-2", "store-x"))
+    other = backend.launch(served_game("C"), context("sim-other-1", "claim-1", "store-y"))
+    removed = backend.cleanup("store-x", lambda job, claim: claim == "claim-2")
+    assert removed == ["sim-dead-1 (T:sim-dead-1): 7 container(s), 3 network(s)"]
+
+    def remaining(handle: DockerHandle) -> tuple[int, int]:
+        label = f"label={LABEL_NAMESPACE}={handle.context.namespace}"
+        containers = docker_engine.docker("ps", "-aq", "--filter", label).split()
+        networks = docker_engine.docker("network", "ls", "-q", "--filter", label).split()
+        return len(containers), len(networks)
+
+    assert remaining(dead) == (0, 0)
+    assert remaining(live) == (7, 3) and remaining(other) == (7, 3)
+    backend.teardown(live)
+    assert remaining(live) == (0, 0)
