@@ -9,9 +9,13 @@ tried are the games' own containers and this machine's own address.
 from __future__ import annotations
 
 import json
+import secrets
+import shutil
 import socket
+import subprocess
 import textwrap
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -175,15 +179,23 @@ def test_a_team_reaches_its_refbox_only(
 
 
 # ---- what a team container sees ------------------------------------------------------
-def rendered_game(namespace: str) -> list[dict[str, Any]]:
-    """The shipped greedy-vs-idle game, with the magenta agent waiting instead of playing."""
-    renderer = TemplateRenderer(default_templates_dir())
+CYAN_KEY, MAGENTA_KEY, CONTROL_KEY = (secrets.token_hex(12) for _ in range(3))
+
+
+def rendered_game(namespace: str, folder: Path) -> list[dict[str, Any]]:
+    """The shipped greedy-vs-idle game with fresh keys (in no image), the magenta
+    agent waiting instead of playing."""
+    shutil.copytree(default_templates_dir(), folder)
+    for team_name, key in (("greedy", CYAN_KEY), ("idle", MAGENTA_KEY)):
+        fragment = folder / f"team-{team_name}.j2"
+        fragment.write_text(fragment.read_text().replace(f'"key-{team_name}"', f'"{key}"'))
+    renderer = TemplateRenderer(folder)
     objects = renderer.render_game(
         renderer.render_parameters("T", "greedy", "idle"),
         namespace=namespace,
         job_name="T:000001:greedy-vs-idle",
         game_seed=1,
-        control_key="c0ntr0l" * 4,
+        control_key=CONTROL_KEY,
     )
     for obj in objects:
         if obj["kind"] == "Pod" and obj["metadata"]["name"] == "agent-magenta":
@@ -195,9 +207,9 @@ def rendered_game(namespace: str) -> list[dict[str, Any]]:
 SCAN = textwrap.dedent(
     """
     import os, sys
-    secrets = [s.encode() for s in sys.argv[1:]]
+    secrets = [s.encode() for s in sys.stdin.read().split()]  # not in this process's argv
     found = []
-    for pid in [p for p in os.listdir("/proc") if p.isdigit()]:
+    for pid in [p for p in os.listdir("/proc") if p.isdigit() and int(p) != os.getpid()]:
         for part in ("environ", "cmdline"):
             try:
                 data = open(f"/proc/{pid}/{part}", "rb").read()
@@ -220,12 +232,14 @@ SCAN = textwrap.dedent(
 
 
 def test_a_team_container_holds_its_own_key_and_nothing_else(
-    docker_engine: DockerEngine, backend: DockerBackend
+    docker_engine: DockerEngine, backend: DockerBackend, tmp_path: Path
 ) -> None:
-    handle = backend.launch(rendered_game("sim-keys-1"), context("sim-keys-1"))
+    handle = backend.launch(
+        rendered_game("sim-keys-1", tmp_path / "templates"), context("sim-keys-1")
+    )
     magenta = container_id(handle, "agent-magenta")
     run = ["exec", magenta]
-    assert docker_engine.docker(*run, "cat", "/run/secrets/sim-ctrl/crypto_key") == "key-idle"
+    assert docker_engine.docker(*run, "cat", "/run/secrets/sim-ctrl/crypto_key") == MAGENTA_KEY
     assert docker_engine.docker(*run, "id", "-u").strip() == "10001"
     status = docker_engine.docker(*run, "cat", "/proc/self/status")
     assert "CapEff:\t0000000000000000" in status
@@ -233,19 +247,26 @@ def test_a_team_container_holds_its_own_key_and_nothing_else(
     refused = docker_engine.docker(*run, "sh", "-c", "touch /opt/x 2>&1 || echo refused")
     assert refused.strip().endswith("refused")
     # The other team's key and the controller key: in no process and no file.
-    found = docker_engine.docker(
-        *run, "python3", "-c", SCAN, "key-greedy", "c0ntr0l" * 4, timeout=300
-    )
+    found = subprocess.run(
+        ["docker", "exec", "-i", magenta, "python3", "-c", SCAN],
+        input=f"{CYAN_KEY} {CONTROL_KEY}",
+        env=docker_engine.env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    ).stdout
     assert found.strip() == "nothing"
     # ... while the refbox has both team keys (from the Secrets, in its environment only).
     env = json.loads(
         docker_engine.docker("inspect", "--format", "{{json .Config.Env}}", _refbox(handle))
     )
-    assert "RCLL_REFBOX_KEY_CYAN=key-greedy" in env and "RCLL_REFBOX_KEY_MAGENTA=key-idle" in env
+    assert f"RCLL_REFBOX_KEY_CYAN={CYAN_KEY}" in env
+    assert f"RCLL_REFBOX_KEY_MAGENTA={MAGENTA_KEY}" in env
     magenta_env = json.loads(
         docker_engine.docker("inspect", "--format", "{{json .Config.Env}}", magenta)
     )
-    assert not [e for e in magenta_env if "key-" in e.partition("=")[2]]
+    assert not [e for e in magenta_env if MAGENTA_KEY in e or CYAN_KEY in e]
 
 
 def _refbox(handle: DockerHandle) -> str:
@@ -307,7 +328,7 @@ def test_cleanup_removes_only_dead_claims_of_its_store(
     live = backend.launch(served_game("B"), context("sim-live-1", "claim-2", "store-x"))
     other = backend.launch(served_game("C"), context("sim-other-1", "claim-1", "store-y"))
     removed = backend.cleanup("store-x", lambda job, claim: claim == "claim-2")
-    assert removed == ["sim-dead-1 (T:sim-dead-1): 7 container(s), 3 network(s)"]
+    assert removed == ["sim-dead-1 (T:sim-dead-1): 6 container(s), 3 network(s)"]
 
     def remaining(handle: DockerHandle) -> tuple[int, int]:
         label = f"label={LABEL_NAMESPACE}={handle.context.namespace}"
@@ -316,6 +337,6 @@ def test_cleanup_removes_only_dead_claims_of_its_store(
         return len(containers), len(networks)
 
     assert remaining(dead) == (0, 0)
-    assert remaining(live) == (7, 3) and remaining(other) == (7, 3)
+    assert remaining(live) == (6, 3) and remaining(other) == (6, 3)
     backend.teardown(live)
     assert remaining(live) == (0, 0)

@@ -89,6 +89,8 @@ INFRA_COMMAND = ["sleep", "infinity"]
 """What an infra container runs: nothing, it only holds the pod's network namespace."""
 INFRA_MEMORY = 32 * 2**20
 """Bytes an infra container may use."""
+PARALLEL_CALLS = 4
+"""Engine calls of one launch or teardown in flight at once."""
 POLL_SECONDS = 0.05
 """Wall seconds between two looks at the game's container states in `wait`."""
 SIM_IMAGES = frozenset({"sim-ctrl/rcll-sim", "sim-ctrl/agent", "sim-ctrl/controller"})
@@ -292,23 +294,53 @@ class DockerBackend(Backend):
                     network, driver="bridge", internal=True, labels=labels, check_duplicate=True
                 )
             handle.networks.append(made["Id"])
-        ips: dict[str, str] = {}
-        infra_of: dict[str, str] = {}
-        for pod in plan.pods:
-            joins = [wanted[pod.team_color or "team"]] if pod.is_team else list(wanted.values())
-            infra_id = self._start_infra(pod, plan.aliases(pod), joins, labels, handle)
-            infra_of[pod.name] = infra_id
-            ips[pod.name] = self._ip_of(infra_id, joins[0])
-        # Planned again now that the pods' IPs are known (fieldRef status.podIP).
-        plan = pods.plan_game(objects, context, pod_ip=lambda pod: ips.get(pod, ""))
-        for pod in plan.pods:
-            for container in pod.containers:
-                handle.containers.append(
-                    self._create(pod, container, infra_of[pod.name], labels, handle)
+        # Pods are independent until their containers start: create them side by side
+        # (each engine call waits on the engine; the calls overlap).
+        with ThreadPoolExecutor(max_workers=PARALLEL_CALLS) as pool:
+            joins = {
+                pod.name: [wanted[pod.team_color or "team"]]
+                if pod.is_team
+                else list(wanted.values())
+                for pod in plan.pods
+            }
+            infra_of = dict(
+                zip(
+                    joins,
+                    pool.map(
+                        lambda pod: self._start_infra(
+                            pod, plan.aliases(pod), joins[pod.name], labels, handle
+                        ),
+                        plan.pods,
+                    ),
+                    strict=True,
                 )
-        for entry in handle.containers:
-            with self._errors(f"start container {entry.key}"):
-                api.start(entry.id)
+            )
+            ips = dict(
+                zip(
+                    joins,
+                    pool.map(lambda name: self._ip_of(infra_of[name], joins[name][0]), joins),
+                    strict=True,
+                )
+            )
+            # Planned again now that the pods' IPs are known (fieldRef status.podIP).
+            replanned = pods.plan_game(objects, context, pod_ip=lambda pod: ips.get(pod, ""))
+            wanted_containers = [(pod, c) for pod in replanned.pods for c in pod.containers]
+
+            def create(entry: tuple[pods.PodPlan, pods.ContainerPlan]) -> _Container:
+                pod, container = entry
+                made = self._create(pod, container, infra_of[pod.name], labels, handle)
+                with self._lock:
+                    handle.containers.append(made)
+                return made
+
+            created = list(pool.map(create, wanted_containers))
+            handle.containers.sort(key=lambda c: created.index(c))
+
+            def start(entry: _Container) -> None:
+                with self._errors(f"start container {entry.key}"):
+                    api.start(entry.id)
+
+            list(pool.map(start, created))
 
     def _start_infra(
         self,
@@ -523,7 +555,7 @@ class DockerBackend(Backend):
                 if "already in progress" not in str(error):
                     raise
 
-        with self._errors("remove containers"), ThreadPoolExecutor(max_workers=4) as pool:
+        with self._errors("remove containers"), ThreadPoolExecutor(PARALLEL_CALLS) as pool:
             for result in [pool.submit(remove, i) for i in ids]:
                 result.result()
 
