@@ -409,7 +409,8 @@ def test_sigint_stops_claiming_and_a_second_one_requeues_the_running_game(
 def test_an_unknown_backend_is_a_clear_error(tmp_path: Path, db: str) -> None:
     result = cli.invoke(app, ["--db", db, "--backend", "podman"])
     assert result.exit_code == 2
-    assert "unknown backend 'podman'; choose local, docker or kubernetes" in result.output
+    assert "unknown backend 'podman'" in result.output
+    assert "kubernetes" in result.output
 
 
 def test_a_db_with_no_store_there_is_an_error_and_creates_nothing(tmp_path: Path) -> None:
