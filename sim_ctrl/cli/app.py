@@ -47,11 +47,17 @@ def say(text: str, *, err: bool = False) -> None:
         typer.echo(text, err=err)
 
 
+def _loud_again() -> None:
+    global _quiet
+    _quiet = False
+
+
 def _set_quiet(ctx: typer.Context, value: bool) -> bool:
     """The --quiet callback: `say` prints nothing and logging shows errors only,
     until the command ends (in-process callers, e.g. tests, get their level back)."""
     global _quiet
     _quiet = bool(value)
+    ctx.call_on_close(_loud_again)  # an in-process caller's next command is not quiet
     if value:
         root = logging.getLogger()
         previous = root.level
