@@ -30,6 +30,7 @@ from refbox_helpers import (
     MAGENTA,
     SHORT_GAME,
     WAIT,
+    AgentThread,
     LineClient,
     RefboxThread,
     free_port,
@@ -37,7 +38,9 @@ from refbox_helpers import (
     wait_until,
 )
 
+from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.sim.report import validate_report
 
 BIN = Path(sys.executable).parent
@@ -344,3 +347,78 @@ def _listening(port: int) -> bool:
     except OSError:
         time.sleep(0.05)
         return False
+
+
+# ---- item 4: a team's game does not depend on what the other team does -----------------
+class Adversary(Agent):
+    """CYAN playing against MAGENTA, not for itself: every step it prepares its own
+    machines at random, sends its robots at MAGENTA's machines and sends nonsense."""
+
+    name = "adversary"
+
+    def setup(self, hello: dict[str, Any]) -> None:
+        self.robots = hello["robots"]
+        self.steps = 0
+        self.last = -1.0
+
+    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if now < self.last + 1.0:
+            return []  # once per game second, to keep the test quick
+        self.last = now
+        self.steps += 1
+        if self.steps == 1:
+            skill = 'drive_into_field{team="CYAN"}'
+            return [msg.request("exec_skill", {"robot": r, "skill": skill}) for r in self.robots]
+        attacks = [
+            'get_product_from{place="M-CS1", shelf="LEFT"}',
+            'ppgoto{place="M-BS-O"}',
+            'bring_product_to{place="M-RS2", side="input", slide=true}',
+            'ppgoto{place="M-DS-I"}',
+        ]
+        robot = self.robots[self.steps % len(self.robots)]
+        sides = ("INPUT", "OUTPUT")
+        return [
+            msg.request(
+                "exec_skill", {"robot": robot, "skill": attacks[self.steps % len(attacks)]}
+            ),
+            msg.request(
+                "prepare_machine",
+                {"machine": "C-BS", "side": sides[self.steps % 2], "color": "BASE_RED"},
+                self.steps,
+            ),
+            msg.request("prepare_machine", {"machine": "C-CS1", "operation": "RETRIEVE_CAP"}),
+            msg.request("send_beacon", {"robot": robot}),
+            msg.request("teleport", {"robot": robot}, "x"),
+        ]
+
+
+PRODUCTION = 300.0
+
+
+def magenta_points_against(cyan: str) -> tuple[list[Any], dict[str, Any]]:
+    with running_refbox(rules={"production_time": PRODUCTION}, seed=7, step_timeout=5.0) as box:
+        box.agent("greedy", MAGENTA)
+        opponent = AgentThread("idle", box.port, CYAN)
+        if cyan == "adversary":
+            opponent.agent = Adversary()
+        elif cyan != "idle":
+            opponent.agent = make_agent(cyan)
+        box.agents.append(opponent.start())
+        report = finish(box, timeout=60.0)
+    # Overtime is the one way the other team shapes a game: a tie at the end of
+    # production gives both teams 300 s more. Compare the production phase.
+    points = [
+        p for p in report["points"] if p["team"] == "MAGENTA" and p["game-time"] <= PRODUCTION
+    ]
+    return points, report
+
+
+def test_magentas_game_is_the_same_whatever_cyan_does() -> None:
+    idle, _ = magenta_points_against("idle")
+    greedy, _ = magenta_points_against("greedy")
+    adversary, attacked = magenta_points_against("adversary")
+    assert sum(p["points"] for p in idle) > 0
+    assert greedy == idle
+    assert adversary == idle
+    cyan_penalties = [p for p in attacked["points"] if p["reason"].startswith("Obstruction")]
+    assert len(cyan_penalties) > 10

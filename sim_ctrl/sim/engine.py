@@ -1,6 +1,10 @@
-"""The discrete-event engine: one virtual clock, one event queue, one RNG.
+"""The discrete-event engine: one virtual clock, one event queue, seeded random streams.
 
-Modelled on SimPy: the engine owns the clock and a seeded `random.Random`;
+Modelled on SimPy: the engine owns the clock and seeded random streams: `rng`
+(seeded with the game seed: the field, the orders and the down times) and one
+`stream(name)` per team, seeded from the game seed and the name, for
+everything that team's robots and machines draw, so that one team's play
+never shifts the other team's draws;
 callbacks are scheduled at game times, and *processes* are generators that
 yield either a delay in seconds or a `Wait` on a `Signal`. Nothing reads the
 wall clock: `run_until(t)` advances as fast as possible, and a realtime
@@ -127,12 +131,33 @@ class Process:
             self._timer = self.engine.schedule(float(request), self._resume, None)
 
 
+class Stream(random.Random):
+    """A seeded random stream with the two draws the simulator makes."""
+
+    def between(self, bounds: tuple[float, float]) -> float:
+        """Uniform in [low, high]; draws nothing when low == high."""
+        low, high = bounds
+        return low if low == high else self.uniform(low, high)
+
+    def chance(self, probability: float) -> bool:
+        """True with the given probability; draws nothing when it is 0 or 1."""
+        if probability <= 0.0:
+            return False
+        if probability >= 1.0:
+            return True
+        return self.random() < probability
+
+
 class Engine:
     """The clock and event queue of one game."""
 
     def __init__(self, seed: int):
         self.now = 0.0
-        self.rng = random.Random(seed)
+        self.seed = seed
+        self.rng = Stream(seed)
+        """The game's own stream: field, orders and down times (the same draws as
+        `random.Random(seed)`)."""
+        self._streams: dict[str, Stream] = {}
         self._queue: list[tuple[float, int, Timer]] = []
         self._sequence = itertools.count()
 
@@ -156,17 +181,21 @@ class Engine:
     def signal(self) -> Signal:
         return Signal(self)
 
+    def stream(self, name: str) -> Stream:
+        """The stream of `name` (a team colour), seeded with "<seed>/<name>":
+        independent of the game stream and of every other name's."""
+        stream = self._streams.get(name)
+        if stream is None:
+            stream = self._streams[name] = Stream(f"{self.seed}/{name}")
+        return stream
+
     def uniform(self, bounds: tuple[float, float]) -> float:
-        low, high = bounds
-        return low if low == high else self.rng.uniform(low, high)
+        """A uniform draw from the game stream (see `Stream.between`)."""
+        return self.rng.between(bounds)
 
     def chance(self, probability: float) -> bool:
-        """True with the given probability; draws nothing when it is 0 or 1."""
-        if probability <= 0.0:
-            return False
-        if probability >= 1.0:
-            return True
-        return self.rng.random() < probability
+        """A chance from the game stream (see `Stream.chance`)."""
+        return self.rng.chance(probability)
 
     def next_time(self) -> float | None:
         """Game time of the next live event, or None when the queue is empty."""

@@ -416,7 +416,10 @@ class Game:
             return
         entry = self.scoreboard.add(self.now, team, points, reason)
         self.log_event("points", team=str(team), points=entry.points, reason=reason)
-        self._mark_all(msg.GAME_STATE)
+        # Only the scoring team is told at once; the other hears the score with the
+        # next periodic game_state. Otherwise one team's points would add a step to
+        # the other team's game, which must not depend on what the other team does.
+        self._mark(team, msg.GAME_STATE)
 
     def delivered(self, machine: Machine, piece: Workpiece, gate: int) -> None:
         product = Product(piece.base_color, tuple(piece.rings), piece.cap)
@@ -445,7 +448,7 @@ class Game:
         self.deliveries.append(record)
         self.log_event("delivery", **{k: v for k, v in record.items() if k != "game-time"})
         if outcome.counted:
-            self._mark_all(msg.ORDER_INFO)
+            self._mark(machine.team, msg.ORDER_INFO)  # the other team: with the next change
 
     def workpiece_lost(self, piece: Workpiece, reason: str) -> None:
         piece.where = "lost"

@@ -71,6 +71,8 @@ class Machine:
         self.name = name
         self.team = team
         self.zone = zone
+        self.rng = host.engine.stream(str(team))
+        """The owning team's stream: processing durations."""
         self.state = MachineState.IDLE
         self.broken_reason = ""
         self.input_piece: Workpiece | None = None  # waiting at the input (only while DOWN)
@@ -295,7 +297,7 @@ class BaseStation(Machine):
         # An accepted BS prepare starts dispensing at once: no input needed.
         self.inside = self.host.workpieces.make(self.prepared_color, f"{self.name}:inside")
         self.output_side = self.prepared_side
-        self._processing(self.host.engine.uniform(self.host.config.bs_dispense_time))
+        self._processing(self.rng.between(self.host.config.bs_dispense_time))
         return ""
 
     def prepared_instruction(self) -> dict[str, Any]:
@@ -342,7 +344,7 @@ class DeliveryStation(Machine):
         self.gate = None
 
     def _start_processing(self) -> str:
-        self._processing(self.host.engine.uniform(self.host.config.ds_processing_time))
+        self._processing(self.rng.between(self.host.config.ds_processing_time))
         return ""
 
     def _processed(self) -> None:
@@ -406,7 +408,7 @@ class RingStation(Machine):
         needed = self.requirements[self.ring_color]
         if self.loaded < needed:
             return f"insufficient bases ({self.loaded} < {needed})"
-        self._processing(self.host.engine.uniform(self.host.config.rs_processing_time))
+        self._processing(self.rng.between(self.host.config.rs_processing_time))
         return ""
 
     def _finish_processing(self) -> None:
@@ -491,7 +493,7 @@ class CapStation(Machine):
     def _start_processing(self) -> str:
         if self.operation is CsOperation.MOUNT_CAP and self.buffered_cap is None:
             return "cannot mount without cap"  # §3.7 item 6, the safety duplicate
-        self._processing(self.host.engine.uniform(self.host.config.cs_processing_time))
+        self._processing(self.rng.between(self.host.config.cs_processing_time))
         return ""
 
     def _finish_processing(self) -> None:

@@ -184,7 +184,7 @@ class Referee:
                 instruction[key] = value
         self._require_running()
         game = self.game
-        if game.engine.chance(game.config.prepare_loss_probability):
+        if game.engine.stream(str(team)).chance(game.config.prepare_loss_probability):
             # docs/protocol.md: 10 % of broadcasts are lost; the agent sees it only in
             # the machine state.
             game.log_event("prepare_lost", machine=machine.name, **instruction)

@@ -95,6 +95,8 @@ class Robot:
         self.host = host
         self.team = team
         self.number = number
+        self.rng = host.engine.stream(str(team))
+        """The team's stream: skill durations and grab/put failures."""
         self.name = f"{team.prefix}-R{number}"
         self.node = f"{team.prefix}-ins-{number}"
         self.x, self.y = START_SPOTS[team][number - 1]
@@ -227,7 +229,7 @@ class Robot:
             yield wait
         entry = f"{self.team.prefix}-ins-in"
         yield from self._wait_for(entry)
-        duration = self.host.engine.uniform(self.host.config.drive_into_field_time)
+        duration = self.rng.between(self.host.config.drive_into_field_time)
         yield from self._move([self.node, entry], duration)
         self.in_field = True
 
@@ -262,7 +264,7 @@ class Robot:
     def _travel(self, nodes: list[str]) -> SkillBody:
         graph = self.host.navgraph
         length = sum(graph.cost(a, b) for a, b in itertools.pairwise(nodes))
-        noise = self.host.engine.uniform(self.host.config.travel_noise)
+        noise = self.rng.between(self.host.config.travel_noise)
         duration = length / self.host.config.robot_speed * noise
         yield from self._move(nodes, duration)
 
@@ -349,7 +351,7 @@ class Robot:
         )
         yield from self._goto(f"{machine.name}-{'I' if side is MachineSide.INPUT else 'O'}")
         config = self.host.config
-        yield self.host.engine.uniform(config.align_time) + self.host.engine.uniform(
+        yield self.rng.between(config.align_time) + self.rng.between(
             config.grab_time
         )
         if shelf is not None:
@@ -359,7 +361,7 @@ class Robot:
                 raise SkillFailed(f"shelf spot {shelf} of {machine.name} is empty")
         elif machine.piece_at(side) is None:
             raise SkillFailed(f"no workpiece at {machine.name} {side.lower()}")
-        if self.host.engine.chance(config.grab_failure_probability):
+        if self.rng.chance(config.grab_failure_probability):
             raise SkillFailed("missed the workpiece")
         if shelf is not None:
             assert isinstance(machine, CapStation)
@@ -382,7 +384,7 @@ class Robot:
             raise SkillFailed(f"{machine.name} has no slide")
         yield from self._goto(f"{machine.name}-I")
         config = self.host.config
-        yield self.host.engine.uniform(config.align_time) + self.host.engine.uniform(
+        yield self.rng.between(config.align_time) + self.rng.between(
             config.put_time
         )
         if self.holding is None:  # pragma: no cover - nothing takes it meanwhile
@@ -390,7 +392,7 @@ class Robot:
         if not slide and not machine.input_free():
             raise SkillFailed(f"the input of {machine.name} is occupied")
         piece, self.holding = self.holding, None
-        if self.host.engine.chance(config.drop_probability):
+        if self.rng.chance(config.drop_probability):
             self.host.workpiece_lost(piece, f"dropped by {self.name}")
             raise SkillFailed("dropped the workpiece")
         self.host.fed(self, machine)
