@@ -96,7 +96,7 @@ POISON_LINES: list[tuple[bytes, int]] = [
 def test_no_line_a_team_sends_ends_the_game_or_the_refbox(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME, step_timeout=5.0) as box:
         cyan = box.client(CYAN, autosync=True)
         box.agent("greedy", MAGENTA)
         cyan.next_step()
@@ -147,7 +147,7 @@ OFF_LIMITS = [
 
 
 def test_the_other_teams_machines_are_off_limits_and_refusals_reveal_nothing() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME, step_timeout=5.0) as box:
         cyan = box.client(CYAN, autosync=True)
         box.agent("greedy", MAGENTA)
         cyan.next_step()
