@@ -261,6 +261,11 @@ class RefboxServer:
             due = self._flush(wait=self.settings.time_mode == "lockstep")
             if due:
                 await self._last_syncs(due)
+            # Free descriptors before the report is built and written: under a flood
+            # of silent connections the process may have none left.
+            server.close()
+            for client in [c for c in self.clients if not c.role and not c.closed]:
+                client.abort()
             report = self._finish()
         finally:
             server.close()
