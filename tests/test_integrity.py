@@ -11,6 +11,7 @@ misbehaving agents next to the tests.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -19,6 +20,7 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -422,3 +424,33 @@ def test_magentas_game_is_the_same_whatever_cyan_does() -> None:
     assert adversary == idle
     cyan_penalties = [p for p in attacked["points"] if p["reason"].startswith("Obstruction")]
     assert len(cyan_penalties) > 10
+
+
+# ---- item 6: a slow but legal team cannot stretch the game without end -----------------
+def test_a_team_that_syncs_slowly_spends_its_wait_budget_and_then_is_not_waited_for() -> None:
+    budget = 1.0
+    with running_refbox(rules=SHORT_GAME, step_timeout=2.0, wait_budget=budget) as box:
+        slow = box.client(CYAN)
+        box.agent("greedy", MAGENTA)
+
+        def sync_late() -> None:
+            # Each step answered after 0.3 s: under the step timeout, so never skipped.
+            with contextlib.suppress(AssertionError, OSError):
+                while not slow.closed_by_peer:
+                    slow.next_step(timeout=WAIT)
+                    time.sleep(0.3)
+                    slow.sync()
+
+        syncer = threading.Thread(target=sync_late, daemon=True)
+        syncer.start()
+        report = finish(box, timeout=30.0)
+        syncer.join(WAIT)
+    clock = report["agents"]["CYAN"]["wait_budget"]
+    assert clock["budget"] == budget
+    assert clock["used"] == pytest.approx(budget, abs=0.05)
+    assert 0 < clock["spent_at"] < SHORT_GAME["production_time"]
+    (spent,) = [e for e in report["events"] if e["type"] == "wait_budget_spent"]
+    assert spent["team"] == "CYAN"
+    assert report["agents"]["CYAN"]["status"] == "OK"  # it played on
+    assert report["agents"]["MAGENTA"]["wait_budget"]["spent_at"] is None
+    assert report["game-time-end"] >= SHORT_GAME["production_time"]

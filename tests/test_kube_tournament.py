@@ -66,8 +66,11 @@ def tournament_standings(db: str, templates: Path, factory, parallel: int = 2): 
 
 
 def test_a_tournament_on_kubernetes_has_the_standings_of_the_local_backend(
-    tmp_path: Path, scoring_templates: Path
+    tmp_path: Path, scoring_templates: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # The pddl agent's planner breaks some ties in set order, which depends on the
+    # per-process str hash seed: fix it so that both runs play the same games.
+    monkeypatch.setenv("PYTHONHASHSEED", "0")
     templates = scoring_templates
     local = tournament_standings(
         f"sqlite:///{tmp_path / 'local.sqlite'}", templates, lambda: LocalBackend()

@@ -122,6 +122,13 @@ def refbox(
             "waiting for it (until it sends again) and its team is TIMEOUT.",
         ),
     ] = None,
+    wait_budget: Annotated[
+        float | None,
+        typer.Option(
+            help="Lockstep: wall seconds one team may keep the game waiting in total "
+            "(a chess clock); then steps no longer wait for it. inf: no limit."
+        ),
+    ] = None,
     max_line_bytes: Annotated[
         int | None, _opt("max_line_bytes", "Longest request line accepted, bytes.")
     ] = None,
@@ -202,6 +209,7 @@ def refbox(
         "start_timeout": start_timeout,
         "step_timeout": step_timeout,
         "max_skipped_steps": max_skipped_steps,
+        "wait_budget": wait_budget,
         "max_line_bytes": max_line_bytes,
         "rate_limit": rate_limit,
         "rate_burst": rate_burst,

@@ -112,6 +112,8 @@ class Client:
     awaiting_sync: bool = False
     synced: asyncio.Event = field(default_factory=asyncio.Event)
     waited_in: _Round | None = None
+    synced_at: float = 0.0
+    """Event-loop time of the client's last sync (for its team's chess clock)."""
     """The lockstep round waiting for this client's sync, if any."""
     skipped_steps: int = 0
     missed: int = 0
@@ -219,6 +221,9 @@ class RefboxServer:
         self._points_told = 0
         self._failures_logged: set[str] = set()
         self._pending_check: asyncio.TimerHandle | None = None
+        self._clock_used: dict[Team, float] = {}
+        """Wall seconds each team kept the lockstep game waiting (its chess clock)."""
+        self._clock_spent_at: dict[Team, float] = {}
         self._overdue = 0
         self._state_told: tuple[int, str, int] | None = None
 
@@ -320,6 +325,15 @@ class RefboxServer:
             team_clients = [c for c in self.clients if c.team is team]
             record.extra["skipped_steps"] = sum(c.skipped_steps for c in team_clients)
             record.extra["clients"] = len(team_clients)
+            if self.settings.time_mode == "lockstep":
+                spent = self._clock_spent_at.get(team)
+                budget = self.settings.wait_budget
+                used = min(self._clock_used.get(team, 0.0), budget)
+                record.extra["wait_budget"] = {
+                    "budget": budget if math.isfinite(budget) else None,
+                    "used": round(used, 3),
+                    "spent_at": None if spent is None else round(spent, 3),
+                }
         report = self.game.report()
         report["start-time"] = self._started_at
         report["end-time"] = datetime.now(UTC).isoformat(timespec="seconds")
@@ -359,10 +373,14 @@ class RefboxServer:
         """Wait up to step_timeout for the due clients that are not unresponsive;
         count a skipped step for each due client that did not sync. Return
         whether anybody was waited for."""
-        waiting = [c for c in due if not c.closed and not c.unresponsive]
+        waiting = [
+            c
+            for c in due
+            if not c.closed and not c.unresponsive and self._clock_left(c.team) > 0
+        ]
         pending = {c for c in waiting if c.awaiting_sync}
         if pending:
-            await self._wait_round(pending, self.settings.step_timeout)
+            await self._wait_on_clocks(pending)
         elif waiting:
             await asyncio.sleep(0)  # all synced already: still let the loop run
         for client in due:
@@ -397,6 +415,58 @@ class RefboxServer:
             await self._wait_round(pending, min(self.settings.step_timeout, LAST_SYNC_SECONDS))
         for client in due:
             client.awaiting_sync = False
+
+    def _clock_left(self, team: Team | None) -> float:
+        """Wall seconds of waiting left on the team's chess clock (wait_budget)."""
+        if team is None:
+            return 0.0
+        return self.settings.wait_budget - self._clock_used.get(team, 0.0)
+
+    async def _wait_on_clocks(self, pending: set[Client]) -> None:
+        """Wait for the pending clients, at most step_timeout and at most what is
+        left on each team's chess clock; charge each team the time until its last
+        client synced. A team whose clock runs out is not waited for again (it
+        plays on at whatever speed it answers); the others are waited for the rest
+        of the step timeout (with two teams, two rounds at most)."""
+        assert self._loop is not None
+        started = self._loop.time()
+        while pending:
+            teams = {c.team for c in pending}
+            rest = self.settings.step_timeout - (self._loop.time() - started)
+            limit = min([rest, *(self._clock_left(team) for team in teams)])
+            if limit <= 0:
+                return
+            round_start = self._loop.time()
+            await self._wait_round(set(pending), limit)
+            now = self._loop.time()
+            for team in teams:
+                clients = [c for c in pending if c.team is team]
+                if any(c.awaiting_sync and not c.closed for c in clients):
+                    finished = now
+                else:
+                    finished = max((c.synced_at for c in clients), default=now)
+                self._charge(team, max(0.0, min(finished, now) - round_start))
+            pending = {
+                c
+                for c in pending
+                if c.awaiting_sync and not c.closed and self._clock_left(c.team) > 0
+            }
+
+    def _charge(self, team: Team | None, seconds: float) -> None:
+        if team is None:
+            return
+        self._clock_used[team] = self._clock_used.get(team, 0.0) + seconds
+        if self._clock_left(team) <= 0 and team not in self._clock_spent_at:
+            self._clock_spent_at[team] = self.game.now
+            log.warning(
+                "%s used up its waiting budget of %g s at game time %.1f: not waiting for it",
+                team,
+                self.settings.wait_budget,
+                self.game.now,
+            )
+            self.game.log_event(
+                "wait_budget_spent", team=str(team), budget=self.settings.wait_budget
+            )
 
     def _missed(self, client: Client) -> None:
         """A step was waited for in vain: after max_skipped_steps in a row (a sync
@@ -906,6 +976,8 @@ class RefboxServer:
         client.sleep_until = math.inf if sleep == "news" else float(sleep or 0.0)
         client.missed = 0
         client.awaiting_sync = False
+        assert self._loop is not None
+        client.synced_at = self._loop.time()
         client.settle()
         if request_id is not None:
             client.send(msg.result(request_id, {"game_time": round(self.game.now, 3)}))

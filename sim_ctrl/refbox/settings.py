@@ -53,6 +53,12 @@ class RefboxSettings:
     hung agent costs to max_skipped_steps x step_timeout wall seconds (then the game
     runs at full speed without it) instead of step_timeout on each of ~1,350 steps;
     a team whose clients are all unresponsive is recorded as TIMEOUT."""
+    wait_budget: float = 60.0
+    """Lockstep: wall seconds one team may keep the game waiting for its syncs, in
+    total over the game (a chess clock). Once spent, steps no longer wait for that
+    team: it plays on at whatever speed it answers, and the report records when.
+    A game's wall time is then bounded by the budgets, not by the slowest team;
+    a fast agent uses well under a second. inf: no limit."""
     max_line_bytes: int = 64 * 1024
     """Longest request line accepted, bytes."""
     rate_limit: float = 2000.0
@@ -142,6 +148,7 @@ class RefboxSettings:
             "hello_throttle_delay",
             "step_timeout",
             "start_timeout",
+            "wait_budget",
         ):
             if not getattr(self, name) >= 0:  # also refuses NaN
                 raise ValueError(f"{name} must be a number >= 0")
