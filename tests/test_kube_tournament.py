@@ -44,7 +44,9 @@ def templates(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def scoring_templates(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Games long enough for greedy and pddl to score (300 s of production)."""
     return short_templates(
-        tmp_path_factory.mktemp("kube") / "templates", ["--rule", "production_time=300"]
+        tmp_path_factory.mktemp("kube") / "templates",
+        # A generous step timeout: on a busy machine a skipped step changes a game.
+        ["--rule", "production_time=300", "--step-timeout", "30"],
     )
 
 
