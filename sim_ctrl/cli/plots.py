@@ -126,7 +126,7 @@ EXIT_CODES = {
     examples=[
         "plot-results -t Cup -o plots/",
         "plot-results -t Cup --plot ratings -o ratings.svg",
-        "plot-results --job Cup:000003:greedy-vs-pddl --plot points -o game3.png",
+        "plot-results --job Cup:000003:pddl-vs-greedy --plot points -o game3.png",
         "plot-results --report game.json -o points.pdf",
     ],
 )

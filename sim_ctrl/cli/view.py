@@ -38,7 +38,7 @@ CONNECT_TIMEOUT = 15.0
     examples=[
         "sim-ctrl view game.json",
         "sim-ctrl view game.json -o replay.html",
-        "sim-ctrl view --job Cup:000003:greedy-vs-pddl",
+        "sim-ctrl view --job Cup:000003:pddl-vs-greedy",
         "sim-ctrl view --live --port 8765 --refbox-port 4444 --key KEY",
     ],
 )

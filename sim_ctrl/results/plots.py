@@ -219,7 +219,8 @@ def order_success(rates: Mapping[str, Mapping[str, tuple[int, int]]], title: str
         bars = ax.bar(x + (k - 1.5) * width, shares, width, label=complexity, color=colours[k])
         ax.bar_label(bars, labels, fontsize=6, rotation=90, padding=2)
     ax.set_xticks(x, teams)
-    ax.set_ylim(0, 1.15)
+    ax.set_ylim(0, 1.4)  # room for the legend above a full bar and its label
+    ax.set_yticks(np.linspace(0.0, 1.0, 6))
     ax.set_ylabel("delivered in window / requested")
     ax.legend(title="complexity", fontsize=8, ncols=4, loc="upper right")
     ax.grid(axis="y", alpha=0.3)
