@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -40,8 +41,10 @@ def run(args: list[str | Path], timeout: float = QUICK_TIMEOUT) -> subprocess.Co
 
 
 @contextlib.contextmanager
-def started(*commands: list[str | Path]) -> Iterator[list[subprocess.Popen[str]]]:
-    """Start the commands; kill whichever is still running when the block ends."""
+def started(
+    *commands: list[str | Path], env: dict[str, str] | None = None
+) -> Iterator[list[subprocess.Popen[str]]]:
+    """Start the commands (in `env`, if given); kill whichever still runs when the block ends."""
     processes: list[subprocess.Popen[str]] = []
     try:
         for command in commands:
@@ -51,6 +54,7 @@ def started(*commands: list[str | Path]) -> Iterator[list[subprocess.Popen[str]]
                     stdout=subprocess.PIPE,
                     stderr=subprocess.PIPE,
                     text=True,
+                    env=env,
                 )
             )
         yield processes
@@ -142,3 +146,30 @@ def test_the_refbox_on_a_port_in_use_exits_1() -> None:
     assert result.returncode == 1, result.stderr
     assert f"cannot listen on 127.0.0.1:{port}" in result.stderr
     assert result.stdout == ""
+
+
+def test_a_pddl_agent_process_plays_the_same_game_whatever_its_hash_seed(tmp_path: Path) -> None:
+    # Seed 971477687 with a short game: pyperplan breaks ties by string hash order,
+    # and before rcll-agent pinned PYTHONHASHSEED magenta scored 40 with hash
+    # seed 0 and 42 with hash seed 2.
+    points = []
+    for hash_seed in ("0", "2"):
+        port = str(free_port())
+        refbox = [REFBOX, "--team-cyan", "A", "--key-cyan", "ka", "--team-magenta", "B"]
+        refbox += ["--key-magenta", "kb", "--seed", "971477687", "--port", port]
+        refbox += ["--rule", "production_time=300", "--rule", "overtime=0"]
+        refbox += ["--start-timeout", "20", "--step-timeout", "10"]
+        agent = ["--port", port, "--connect-timeout", "20"]
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        with started(
+            refbox,
+            [AGENT, "greedy", "--team", "A", "--color", "CYAN", "--key", "ka", *agent],
+            [AGENT, "pddl", "--team", "B", "--color", "MAGENTA", "--key", "kb", *agent],
+            env=env,
+        ) as (box, _cyan, magenta):
+            box_out, box_err = box.communicate(timeout=GAME_TIMEOUT)
+            _, magenta_err = magenta.communicate(timeout=QUICK_TIMEOUT)
+        assert box.returncode == 0, box_err
+        assert magenta.returncode == 0, magenta_err
+        points.append(json.loads(box_out.strip().splitlines()[-1])["total-points"])
+    assert points[0] == points[1]
