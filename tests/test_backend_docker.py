@@ -22,7 +22,7 @@ import pytest
 from conftest import DockerEngine
 
 from sim_ctrl.config import default_templates_dir
-from sim_ctrl.errors import PermanentError
+from sim_ctrl.errors import PermanentError, TemporaryError
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.runner.backends.base import GameContext
 from sim_ctrl.runner.backends.docker import LABEL_NAMESPACE, DockerBackend, DockerHandle
@@ -98,6 +98,17 @@ def served_game(answer: str) -> list[dict[str, Any]]:
     ]
 
 
+RUN = secrets.token_hex(3)
+"""This session's suffix of namespaces and stores: suites of other trees share the engine."""
+STORE_X = f"store-x-{RUN}"
+STORE_Y = f"store-y-{RUN}"
+
+
+def ns(name: str) -> str:
+    """A namespace of this session (`RUN`): never one of another suite on the engine."""
+    return f"{name}-{RUN}"
+
+
 def context(namespace: str, claim: str = "", store: str = "") -> GameContext:
     return GameContext(f"T:{namespace}", namespace, claim, "test-runner", store)
 
@@ -154,8 +165,8 @@ def own_address() -> str:
 def test_a_team_reaches_its_refbox_only(
     docker_engine: DockerEngine, backend: DockerBackend
 ) -> None:
-    first = backend.launch(served_game("A"), context("sim-iso-a-1"))
-    second = backend.launch(served_game("B"), context("sim-iso-b-1"))
+    first = backend.launch(served_game("A"), context(ns("sim-iso-a-1")))
+    second = backend.launch(served_game("B"), context(ns("sim-iso-b-1")))
     cyan = pod_ip(docker_engine, first, "agent-cyan")
     other_refbox = pod_ip(docker_engine, second, "rcll-sim")
     host = own_address()
@@ -164,14 +175,14 @@ def test_a_team_reaches_its_refbox_only(
         first,
         "agent-magenta",
         "refbox:4444",
-        "refbox.sim-iso-a-1.svc.cluster.local:4444",
+        f"refbox.{first.context.namespace}.svc.cluster.local:4444",
         f"{cyan}:5000",
         "agent-cyan:5000",
         f"{other_refbox}:4444",
         f"{host}:22",
     )
     assert results["refbox:4444"] == "refbox of A"
-    assert results["refbox.sim-iso-a-1.svc.cluster.local:4444"] == "refbox of A"
+    assert results[f"refbox.{first.context.namespace}.svc.cluster.local:4444"] == "refbox of A"
     for blocked in (f"{cyan}:5000", "agent-cyan:5000", f"{other_refbox}:4444", f"{host}:22"):
         assert results[blocked].startswith("failed"), (blocked, results[blocked])
     # The sim pod reaches both teams (it is on every network of its game).
@@ -235,7 +246,7 @@ def test_a_team_container_holds_its_own_key_and_nothing_else(
     docker_engine: DockerEngine, backend: DockerBackend, tmp_path: Path
 ) -> None:
     handle = backend.launch(
-        rendered_game("sim-keys-1", tmp_path / "templates"), context("sim-keys-1")
+        rendered_game(ns("sim-keys-1"), tmp_path / "templates"), context(ns("sim-keys-1"))
     )
     magenta = container_id(handle, "agent-magenta")
     run = ["exec", magenta]
@@ -286,7 +297,7 @@ def test_limits_from_the_manifest_and_oom_killed(
     calm = python("calm", "print('fine')", resources={"limits": {"cpu": "1", "memory": "1536Mi"}})
     handle = backend.launch(
         [pod("robot-c1", team("cyan"), hog), pod("robot-c2", team("cyan"), calm)],
-        context("sim-limits-1"),
+        context(ns("sim-limits-1")),
     )
     outcome = backend.wait(handle, [], 60)
     assert outcome.finished
@@ -313,22 +324,24 @@ def test_a_missing_image_is_a_permanent_error_naming_it(backend: DockerBackend) 
         match=r"image myteam/robot:does-not-exist \(container "
         r"agent-cyan/agent\) is not in the Docker engine",
     ):
-        backend.launch(game, context("sim-missing-1"))
+        backend.launch(game, context(ns("sim-missing-1")))
     tagless = DockerBackend(backend.base_url, image_tag="no-such-build")
     with pytest.raises(
         PermanentError, match=r"sim-ctrl/agent:no-such-build .*scripts/build-images"
     ):
-        tagless.launch(served_game("A"), context("sim-missing-2"))
+        tagless.launch(served_game("A"), context(ns("sim-missing-2")))
 
 
 def test_cleanup_removes_only_dead_claims_of_its_store(
     docker_engine: DockerEngine, backend: DockerBackend
 ) -> None:
-    dead = backend.launch(served_game("A"), context("sim-dead-1", "claim-1", "store-x"))
-    live = backend.launch(served_game("B"), context("sim-live-1", "claim-2", "store-x"))
-    other = backend.launch(served_game("C"), context("sim-other-1", "claim-1", "store-y"))
-    removed = backend.cleanup("store-x", lambda job, claim: claim == "claim-2")
-    assert removed == ["sim-dead-1 (T:sim-dead-1): 6 container(s), 3 network(s)"]
+    dead = backend.launch(served_game("A"), context(ns("sim-dead-1"), "claim-1", STORE_X))
+    live = backend.launch(served_game("B"), context(ns("sim-live-1"), "claim-2", STORE_X))
+    other = backend.launch(served_game("C"), context(ns("sim-other-1"), "claim-1", STORE_Y))
+    removed = backend.cleanup(STORE_X, lambda job, claim: claim == "claim-2")
+    assert removed == [
+        f"{dead.context.namespace} (T:{dead.context.namespace}): 6 container(s), 3 network(s)"
+    ]
 
     def remaining(handle: DockerHandle) -> tuple[int, int]:
         label = f"label={LABEL_NAMESPACE}={handle.context.namespace}"
@@ -340,3 +353,33 @@ def test_cleanup_removes_only_dead_claims_of_its_store(
     assert remaining(live) == (6, 3) and remaining(other) == (6, 3)
     backend.teardown(live)
     assert remaining(live) == (0, 0)
+
+
+def test_a_leftover_of_a_dead_claim_is_replaced_and_one_of_another_store_refused(
+    docker_engine: DockerEngine, backend: DockerBackend
+) -> None:
+    # A runner of STORE_X killed mid-game: its game stays (teardown never ran).
+    namespace = ns("sim-left-1")
+    killed = DockerBackend(docker_engine.host, image_tag=docker_engine.image_tag)
+    leftover = killed.launch(served_game("A"), context(namespace, "claim-1", STORE_X))
+    try:
+        # The job's next claim in the same store takes the names over.
+        again = backend.launch(served_game("B"), context(namespace, "claim-2", STORE_X))
+        assert not set(again.networks) & set(leftover.networks)
+        label = f"label={LABEL_NAMESPACE}={namespace}"
+        claims = docker_engine.docker(
+            "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
+        ).split()
+        assert claims == ["claim-2"] * 6
+        # Another store's runner (another suite on the engine) never removes that game.
+        refused = rf"network {namespace}-sim already .* claim claim-2 of job T:{namespace}"
+        with pytest.raises(TemporaryError, match=refused):
+            backend.launch(served_game("C"), context(namespace, "claim-1", STORE_Y))
+        assert (
+            docker_engine.docker(
+                "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
+            ).split()
+            == ["claim-2"] * 6
+        )
+    finally:
+        killed.teardown(leftover)

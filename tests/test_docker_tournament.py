@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -34,6 +35,12 @@ RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
 REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 WAIT = 120.0
 """Wall seconds any wait of a test may take (a loaded engine on two cores is slow)."""
+
+RUN = secrets.token_hex(3)
+T = f"T{RUN}"
+CUP = f"Cup{RUN}"
+"""This session's tournaments: their jobs' namespaces (the games' container and network
+names) are never those of another suite on the shared engine, nor of a killed earlier run."""
 
 app = typer.Typer()
 app.command()(run_sim_jobs)
@@ -82,9 +89,7 @@ def test_a_tournament_on_docker_has_the_standings_of_the_local_backend(
         for target in (store, local):
             assert (
                 len(
-                    create_tournament(
-                        target, renderer, "Cup", ["greedy", "pddl", "idle"], 1, seed=11
-                    )
+                    create_tournament(target, renderer, CUP, ["greedy", "pddl", "idle"], 1, seed=11)
                 )
                 == 6
             )
@@ -94,9 +99,9 @@ def test_a_tournament_on_docker_has_the_standings_of_the_local_backend(
         assert out.startswith("0\n"), out
         tables = []
         for target in (store, local):
-            jobs = target.list_jobs(tournament="Cup")
+            jobs = target.list_jobs(tournament=CUP)
             assert all(job.status is JobState.COMPLETED for job in jobs)
-            reports = target.reports("Cup")
+            reports = target.reports(CUP)
             tables.append(
                 (
                     {name: report["total-points"] for name, report in reports.items()},
@@ -113,7 +118,7 @@ def test_a_crashing_refbox_container_is_retried_and_failed_with_the_reasons(
     on_engine: DockerEngine, tmp_path: Path, store: JobStore
 ) -> None:
     templates = templates_copy(tmp_path, ["--time-mode", "bogus"])
-    job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=2)
+    job = create_sim_job(store, TemplateRenderer(templates), T, "greedy", "idle", seed=2)
     out = run(
         tmp_path / "docker.sqlite", templates, "--backend", "docker", "--include-recently-failed"
     )
@@ -157,7 +162,7 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
             "overtime=0",
         ],
     )
-    job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=4)
+    job = create_sim_job(store, TemplateRenderer(templates), T, "greedy", "idle", seed=4)
     lease = ["--lease-seconds", "2", "--heartbeat-seconds", "0.3", "--include-recently-failed"]
     command = [
         str(RUN_SIM_JOBS),
@@ -240,7 +245,7 @@ def test_a_team_fragment_brings_its_own_image_and_command(
         '{% set robot_pod_command = ["my-robot"] %}\n'
         '{% set crypto_key = "robokey" %}\n'
     )
-    job = create_sim_job(store, TemplateRenderer(templates), "T", "robots", "idle", seed=5)
+    job = create_sim_job(store, TemplateRenderer(templates), T, "robots", "idle", seed=5)
     logs = tmp_path / "logs"
     out = run(
         tmp_path / "docker.sqlite",

@@ -38,13 +38,14 @@ the sim-ctrl images' `latest` to a content-hash tag (scripts/build-images).
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -289,10 +290,19 @@ class DockerBackend(Backend):
         wanted.update({color: f"{context.namespace}-{color}" for color in colors})
         api = self._client()
         for network in wanted.values():
-            with self._errors(f"create network {network}"):
-                made = api.create_network(
-                    network, driver="bridge", internal=True, labels=labels, check_duplicate=True
-                )
+            made = self._create_named(
+                "network",
+                network,
+                context,
+                functools.partial(
+                    api.create_network,
+                    network,
+                    driver="bridge",
+                    internal=True,
+                    labels=labels,
+                    check_duplicate=True,
+                ),
+            )
             handle.networks.append(made["Id"])
         # Pods are independent until their containers start: create them side by side
         # (each engine call waits on the engine; the calls overlap).
@@ -362,8 +372,11 @@ class DockerBackend(Backend):
             memswap_limit=INFRA_MEMORY,
             init=True,
         )
-        with self._errors(f"create the infra container of pod {pod.name}"):
-            created = api.create_container(
+        created = self._create_named(
+            "container",
+            name,
+            handle.context,
+            lambda: api.create_container(
                 self.infra_image,
                 command=INFRA_COMMAND,
                 entrypoint=[],
@@ -373,7 +386,8 @@ class DockerBackend(Backend):
                 labels={**labels, LABEL_POD: pod.name},
                 host_config=host_config,
                 networking_config=api.create_networking_config({networks[0]: endpoint}),
-            )
+            ),
+        )
         handle.infra[pod.name] = created["Id"]
         with self._errors(f"connect pod {pod.name} to its networks"):
             for network in networks[1:]:
@@ -425,8 +439,11 @@ class DockerBackend(Backend):
             **team,
         )
         name = f"{handle.context.namespace}-{pod.name}-{container.name}"
-        with self._errors(f"create container {container.key}"):
-            created = api.create_container(
+        created = self._create_named(
+            "container",
+            name,
+            handle.context,
+            lambda: api.create_container(
                 self.image_name(container.image),
                 command=container.args or None,
                 entrypoint=container.command or None,
@@ -436,8 +453,87 @@ class DockerBackend(Backend):
                 user=TEAM_USER if pod.is_team else None,
                 labels={**labels, LABEL_POD: pod.name, LABEL_CONTAINER: container.name},
                 host_config=host_config,
-            )
+            ),
+        )
         return _Container(pod.name, container.name, str(created["Id"]), pod.is_team)
+
+    def _create_named(
+        self, kind: str, name: str, context: GameContext, create: Callable[[], Any]
+    ) -> Any:
+        """`create()` a network or container called `name`, first removing a dead leftover.
+
+        A name is taken when a runner was killed before it tore its game down,
+        or when another store's runner plays a game of the same namespace on
+        this engine. A leftover of this store's job is dead (the caller holds
+        the job's current claim) and is removed; anything else is a
+        `TemporaryError` saying whose it is.
+        """
+        try:
+            with self._errors(f"create {kind} {name}"):
+                return create()
+        except TemporaryError as error:
+            if not isinstance(error.__cause__, docker.errors.APIError) or (
+                error.__cause__.status_code != 409
+            ):
+                raise
+        labels, object_id = self._named(kind, name)
+        if object_id is None:
+            log.info("%s: %s %s was gone again; creating it", context.namespace, kind, name)
+        else:
+            whose = (
+                f"claim {labels.get(LABEL_CLAIM) or '?'} of job {labels.get(LABEL_JOB) or '?'}, "
+                f"store {labels.get(LABEL_STORE) or '?'}"
+            )
+            if labels.get(LABEL) != "1":
+                raise TemporaryError(
+                    f"{kind} {name} already exists in the Docker engine at {self.base_url} and "
+                    f"was not made by sim-ctrl: remove it (docker {kind} rm {name})"
+                )
+            if labels.get(LABEL_STORE) != context.store or labels.get(LABEL_JOB) != (
+                context.job_name
+            ):
+                raise TemporaryError(
+                    f"{kind} {name} already exists in the Docker engine at {self.base_url} and "
+                    f"belongs to {whose} (another job store's runner on this engine, maybe still "
+                    "playing): run `sim-ctrl cleanup` with that store, or give its runners "
+                    "their own engine"
+                )
+            log.warning(
+                "%s: removing the leftover %s %s of the dead %s",
+                context.namespace,
+                kind,
+                name,
+                whose,
+            )
+            if kind == "network":
+                self._remove_network_and_users(object_id)
+            else:
+                self._remove_containers([object_id])
+        with self._errors(f"create {kind} {name}"):
+            return create()
+
+    def _named(self, kind: str, name: str) -> tuple[dict[str, str], str | None]:
+        """The labels and id of the network or container called exactly `name` (None: gone)."""
+        api = self._client()
+        with self._errors(f"inspect the {kind} {name}"):
+            try:
+                info = (
+                    api.inspect_network(name) if kind == "network" else api.inspect_container(name)
+                )
+            except docker.errors.NotFound:
+                return {}, None
+        labels = (info.get("Labels") if kind == "network" else info["Config"].get("Labels")) or {}
+        return dict(labels), str(info["Id"])
+
+    def _remove_network_and_users(self, network_id: str) -> None:
+        """Remove a leftover network and the containers still attached to it."""
+        with self._errors("inspect a leftover network"):
+            try:
+                info = self._client().inspect_network(network_id)
+            except docker.errors.NotFound:
+                return
+        self._remove_containers(list((info.get("Containers") or {}).keys()))
+        self._remove_network(network_id)
 
     def _write_files(
         self, pod: pods.PodPlan, container: pods.ContainerPlan, handle: DockerHandle
