@@ -208,7 +208,10 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
             first.kill()
     assert second.returncode == 0, second.stdout + second.stderr
     done = store.get(job.name)
-    assert done is not None and done.status is JobState.COMPLETED and done.tries == 2
+    assert done is not None and done.status is JobState.COMPLETED
+    # Only the killed try failed; a second failure (e.g. a name of another suite's game
+    # on the engine) would show here.
+    assert done.tries == 2, [failure.reason for failure in done.failures]
     assert done.failures[0].reason.startswith("lease expired (runner first")
     label = f"label=sim-ctrl/claim={claim}"
     assert on_engine.docker("ps", "-aq", "--filter", label).split() == []
