@@ -192,7 +192,9 @@ class DockerBackend(Backend):
             TemporaryError: the engine failed.
         """
         own = self._own(handle)
-        targets = _match(own, sufficient_containers)
+        targets = pods.match_sufficient(
+            own.containers, sufficient_containers, lambda c: (c.key, c.name)
+        )
         deadline = time.monotonic() + max(0.0, timeout)
         while True:
             self._refresh(own)
@@ -719,18 +721,3 @@ def _game_key(labels: dict[str, str]) -> tuple[str, str, str]:
         labels.get(LABEL_NAMESPACE, ""),
     )
 
-
-def _match(handle: DockerHandle, names: list[str]) -> list[_Container]:
-    if not names:
-        return list(handle.containers)
-    targets = []
-    for name in names:
-        matches = [c for c in handle.containers if name in (c.key, c.name)]
-        if not matches:
-            known = ", ".join(c.key for c in handle.containers)
-            raise PermanentError(
-                f"sufficient container {name!r} is not in the game (containers: {known}): "
-                "fix sufficient_containers in the game template"
-            )
-        targets.extend(matches)
-    return targets

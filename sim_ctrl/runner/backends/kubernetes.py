@@ -58,6 +58,7 @@ from sim_ctrl.config import (
 )
 from sim_ctrl.errors import PermanentError, TemporaryError
 from sim_ctrl.runner.backends import kube_objects as objs
+from sim_ctrl.runner.backends import pods
 from sim_ctrl.runner.backends.base import (
     Backend,
     GameContext,
@@ -582,7 +583,9 @@ class KubernetesBackend(Backend):
                 if watcher.error is not None:
                     raise watcher.error
                 outcomes = objs.container_outcomes(kube.pods, watcher.pods)
-                targets = _match(outcomes, sufficient_containers)
+                targets = pods.match_sufficient(
+                    outcomes, sufficient_containers, lambda o: (o.key, o.container)
+                )
                 if watcher.synced:
                     self._check_failures(kube, watcher.pods)
                 finished = watcher.synced and all(o.state == "terminated" for o in targets)
@@ -739,21 +742,6 @@ _RESOURCES = {
     "Pod": "pods",
 }
 
-
-def _match(outcomes: list[Any], names: list[str]) -> list[Any]:
-    if not names:
-        return list(outcomes)
-    targets = []
-    for name in names:
-        matches = [o for o in outcomes if name in (o.key, o.container)]
-        if not matches:
-            known = ", ".join(o.key for o in outcomes)
-            raise PermanentError(
-                f"sufficient container {name!r} is not in the game (containers: {known}): "
-                "fix sufficient_containers in the game template"
-            )
-        targets.extend(matches)
-    return targets
 
 
 def _strip_timestamps(text: str) -> str:

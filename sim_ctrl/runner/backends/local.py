@@ -484,7 +484,9 @@ class LocalBackend(Backend):
             PermanentError: a sufficient container names no container of the game.
         """
         local = self._own(handle)
-        targets = self._match(local, sufficient_containers)
+        targets = pods.match_sufficient(
+            local.processes, sufficient_containers, lambda p: (p.key, p.container)
+        )
         deadline = time.monotonic() + max(0.0, timeout)
         while True:
             finished = all(_exit_code(p) is not None for p in targets)
@@ -621,21 +623,6 @@ class LocalBackend(Backend):
             raise TypeError(f"not a local backend handle: {handle!r}")
         return handle
 
-    @staticmethod
-    def _match(handle: LocalHandle, names: list[str]) -> list[_Process]:
-        if not names:
-            return list(handle.processes)
-        targets = []
-        for name in names:
-            matches = [p for p in handle.processes if name in (p.key, p.container)]
-            if not matches:
-                known = ", ".join(p.key for p in handle.processes)
-                raise PermanentError(
-                    f"sufficient container {name!r} is not in the game (containers: {known}): "
-                    "fix sufficient_containers in the game template"
-                )
-            targets.extend(matches)
-        return targets
 
 
 def _game_processes() -> list[tuple[int, dict[str, str]]]:

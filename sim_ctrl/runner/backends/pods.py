@@ -23,7 +23,7 @@ import re
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 from sim_ctrl.errors import PermanentError
 from sim_ctrl.runner.backends.base import GameContext, Manifest
@@ -214,6 +214,38 @@ def plan_game(
     if not any(pod.containers for pod in planned):
         raise PermanentError(f"game {context.job_name}: the manifests define no containers")
     return GamePlan(context.namespace, planned, services)
+
+
+Started = TypeVar("Started")
+"""A backend's record of one started container (a process, a Docker container)."""
+
+
+def match_sufficient(
+    started: list[Started], names: list[str], key_of: Callable[[Started], tuple[str, str]]
+) -> list[Started]:
+    """The started containers that `sufficient_containers` names (all of them when empty).
+
+    Args:
+        started: the backend's records of a game's containers.
+        names: `sufficient_containers`; each a container name or "pod/container".
+        key_of: (the record's "pod/container" key, its container name).
+
+    Raises:
+        PermanentError: a name matches no container of the game.
+    """
+    if not names:
+        return list(started)
+    targets: list[Started] = []
+    for name in names:
+        matches = [item for item in started if name in key_of(item)]
+        if not matches:
+            known = ", ".join(key_of(item)[0] for item in started)
+            raise PermanentError(
+                f"sufficient container {name!r} is not in the game (containers: {known}): "
+                "fix sufficient_containers in the game template"
+            )
+        targets.extend(matches)
+    return targets
 
 
 def image_repository(image: str) -> str:
