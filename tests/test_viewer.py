@@ -168,6 +168,11 @@ def test_the_live_relay_follows_a_refbox_and_serves_the_replay() -> None:
             assert doc["over"] and not doc["error"]
             states = [u for u in doc["updates"] if u["kind"] == "state"]
             points = [u for u in doc["updates"] if u["kind"] == "points"]
+            # what a spectator sees of the field came too (refbox/spectator.py)
+            setups = [u for u in doc["updates"] if u["kind"] == "setup"]
+            events = [e for u in doc["updates"] if u["kind"] == "events" for e in u["events"]]
+            assert len(setups) == 1 and len(setups[0]["machines"]) == 12
+            assert {"machine_state", "drive"} <= {e["type"] for e in events}
             assert states and states[-1]["game_time"] >= 59.0
             assert relay.report is not None
             assert len(points) == len(relay.report["points"])

@@ -249,3 +249,78 @@ def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) 
             server.shutdown()
             server.server_close()
             relay.close()
+
+
+def test_the_live_page_draws_machines_and_robots_while_a_realtime_game_runs(
+    browser: Any, tmp_path: Path
+) -> None:
+    import threading
+    import time
+
+    import numpy as np
+    from matplotlib import image
+    from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, running_refbox
+
+    from sim_ctrl.viewer.live import LiveRelay, make_server
+
+    # 60 game seconds at 10x: about 6 wall seconds of production
+    rules = {"production_time": 60.0, "overtime": 10.0}
+    with running_refbox(
+        rules=rules, start="manual", time_mode="realtime", time_scale=10.0, start_timeout=30.0
+    ) as box:
+        relay = LiveRelay("127.0.0.1", box.port, CONTROL_KEY)
+        relay.connect(10.0)
+        server = make_server(relay, 0)
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        page = browser.new_page(viewport={"width": 1400, "height": 850})
+        errors: list[str] = []
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        try:
+            box.agent("greedy", CYAN)
+            box.agent("greedy", MAGENTA)
+            page.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+            page.wait_for_selector("#app[data-ready=true]")
+            relay._connection.call("start_game")  # type: ignore[union-attr]
+            threading.Thread(target=relay.run, daemon=True).start()
+            page.wait_for_function(
+                "document.querySelectorAll('.machine').length === 12"
+                " && document.querySelectorAll('.robot').length === 6"
+            )
+            seen = []
+            deadline = time.monotonic() + 30.0
+            while not relay.done.is_set() and time.monotonic() < deadline:
+                seen.append(
+                    page.evaluate(
+                        """() => ({
+                          mode: document.getElementById('app').dataset.mode,
+                          t: Number(document.getElementById('app').dataset.gameTime),
+                          machines: document.querySelectorAll('.machine').length,
+                          states: [...document.querySelectorAll('.machine')].map(
+                            m => m.dataset.state),
+                          robots: [...document.querySelectorAll('.robot')].map(
+                            r => r.dataset.x + ',' + r.dataset.y),
+                          orders: document.querySelectorAll('tr.order').length,
+                        })"""
+                    )
+                )
+                if len(seen) == 4:
+                    page.screenshot(path=str(tmp_path / "live.png"))
+                time.sleep(0.5)
+            assert relay.done.is_set(), "the game did not end"
+            live = [s for s in seen if s["mode"] == "live" and 0 < s["t"] < 60.0]
+            assert len(live) >= 4, seen
+            assert all(s["machines"] == 12 and len(s["robots"]) == 6 for s in live)
+            assert len({s["t"] for s in live}) > 1  # the clock runs
+            assert len({tuple(s["robots"]) for s in live}) > 1  # robots move
+            assert len({state for s in live for state in s["states"]}) > 1  # not all IDLE
+            assert max(s["orders"] for s in live) >= 1
+            pixels = image.imread(str(tmp_path / "live.png"))[..., :3]
+            assert pixels.std() > 0.1
+            assert len(np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
+            assert errors == [], errors
+        finally:
+            page.close()
+            server.shutdown()
+            server.server_close()
+            relay.close()

@@ -46,6 +46,7 @@ from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
 from sim_ctrl.protocol.wire import LineBuffer, WireError, decode, encode
 from sim_ctrl.refbox.guard import AcceptErrors, HelloThrottle, TokenBucket
 from sim_ctrl.refbox.settings import RefboxSettings
+from sim_ctrl.refbox.spectator import SpectatorFeed
 from sim_ctrl.refbox.team_channel import TeamChannel, TeamChannelError
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
@@ -219,6 +220,8 @@ class RefboxServer:
         self._handlers: set[asyncio.Task[None]] = set()
         self._started_at: str | None = None
         self._points_told = 0
+        self._spectators: dict[Client, SpectatorFeed] = {}
+        """Each following controller's view of the field (`_tell_controllers`)."""
         self._failures_logged: set[str] = set()
         self._pending_check: asyncio.TimerHandle | None = None
         self._clock_used: dict[Team, float] = {}
@@ -374,9 +377,7 @@ class RefboxServer:
         count a skipped step for each due client that did not sync. Return
         whether anybody was waited for."""
         waiting = [
-            c
-            for c in due
-            if not c.closed and not c.unresponsive and self._clock_left(c.team) > 0
+            c for c in due if not c.closed and not c.unresponsive and self._clock_left(c.team) > 0
         ]
         pending = {c for c in waiting if c.awaiting_sync}
         if pending:
@@ -589,11 +590,20 @@ class RefboxServer:
         )
 
     def _tell_controllers(self) -> None:
-        """Controllers (run-game, sim-ctrl watch) follow the public game: the game
-        state once per game second or on change, and every point entry."""
+        """Controllers (sim-ctrl watch, view --live) follow the public game: the
+        game state once per game second or on change, every point entry, and
+        what a spectator sees of the field (spectator.py; each its own feed)."""
         watchers = [c for c in self.clients if c.role == "controller" and c.follow and not c.closed]
         if not watchers:
             return
+        for client in [c for c in self._spectators if c.closed]:
+            del self._spectators[client]
+        for client in watchers:
+            feed = self._spectators.get(client)
+            if feed is None:
+                feed = self._spectators[client] = SpectatorFeed()
+            for message in feed.news(self.game):
+                client.send(message)
         game = self.game
         entries = game.scoreboard.entries[self._points_told :]
         self._points_told += len(entries)

@@ -1,15 +1,17 @@
 """Live viewer: follow a running refbox game in the browser (sim-ctrl view --live).
 
 `LiveRelay` connects to the refbox as a controller (like `sim-ctrl watch`)
-and keeps what the controller connection hears: the game state (clock,
-phase, score) once per game second and every point entry, then the full
+and keeps what a following controller hears (docs/protocol.md): the game
+state (clock, phase, score) once per game second, every point entry,
+`game_setup` (navgraph, machines, robots) and `game_events` (the report's
+event-log entries a spectator sees — machine states, drives, what robots
+carry, deliveries — and each order when it is activated), then the full
 report with `game_over`. `serve` runs a small HTTP server on a loopback
 port: `/` is the viewer page in live mode, which polls `/updates?since=N`
-twice a second and shows the clock, score and point entries as they come;
-once the game is over it loads `/replay`, the full replay of the final
-report (field, machines, robots, orders). The controller connection does not
-carry machine states or robot positions during the game, so those appear
-with the report at the end.
+twice a second, adds what came to its report and draws it with the
+replay's renderer (machines by state, robots moving, orders, deliveries,
+score) while the game runs; once the game is over it loads `/replay`, the
+full replay of the final report.
 
 Called by `sim_ctrl.cli.view`.
 """
@@ -83,6 +85,10 @@ class LiveRelay:
                     self._add({"kind": "state", **params})
                 elif method == "points":
                     self._add({"kind": "points", **params})
+                elif method == "game_setup":
+                    self._add({"kind": "setup", **params})
+                elif method == "game_events":
+                    self._add({"kind": "events", **params})
                 elif method == "game_over":
                     with self._lock:
                         self.report = params.get("report")

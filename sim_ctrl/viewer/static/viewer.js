@@ -50,7 +50,37 @@
     return found;
   }
 
-  // ---- the model: timelines computed once from the report ------------------------
+  // ---- the model: timelines computed from the report ---------------------------------
+  // (the live page grows its report as the refbox tells and builds the model again)
+  function pushInOrder(list, item) {
+    list.push(item);
+    if (list.length > 1 && list[list.length - 2].t > item.t) list.sort(function (a, b) { return a.t - b.t; });
+  }
+  function addEvents(model, events) {
+    const byRobot = model.byRobot, byMachine = model.byMachine, nodes = model.nodes;
+    for (const e of events) {
+      if (e.type === "drive" && byRobot[e.robot]) {
+        const pts = e.path.map(function (p) { return nodes[p]; }).filter(Boolean);
+        if (!pts.length) continue;
+        const cum = [0];
+        for (let i = 1; i < pts.length; i++) {
+          cum.push(cum[i - 1] + Math.hypot(pts[i][0] - pts[i - 1][0], pts[i][1] - pts[i - 1][1]));
+        }
+        pushInOrder(byRobot[e.robot].drives, { t: e.t, duration: e.duration, pts: pts, cum: cum });
+      } else if (e.type === "machine_state" && byMachine[e.machine]) {
+        pushInOrder(byMachine[e.machine].states, { t: e.t, state: e.state });
+      } else if (e.type === "skill" && byRobot[e.robot] && e.status === "FINAL") {
+        const name = e.skill.split("{")[0];
+        const place = (/place="([^"]*)"/.exec(e.skill) || [])[1] || "";
+        const where = (/(side|shelf)="?([A-Za-z]+)/.exec(e.skill) || [])[2] || "";
+        if (name === "get_product_from") pushInOrder(byRobot[e.robot].carry, { t: e.t, what: "from " + place + (where ? " " + where.toLowerCase() : "") });
+        else if (name === "bring_product_to") pushInOrder(byRobot[e.robot].carry, { t: e.t, what: "" });
+      } else if (e.type === "workpiece_lost") {
+        const who = (/by ([CM]-R\d)/.exec(e.reason || "") || [])[1];
+        if (who && byRobot[who]) pushInOrder(byRobot[who].carry, { t: e.t, what: "" });
+      }
+    }
+  }
   function buildModel(report, field) {
     const nodes = {};
     for (const n of report.navgraph.nodes) nodes[n.name] = [n.x, n.y];
@@ -65,31 +95,8 @@
     });
     const byMachine = {};
     for (const m of machines) byMachine[m.name] = m;
-    for (const e of report.events) {
-      if (e.type === "drive" && byRobot[e.robot]) {
-        const pts = e.path.map(function (p) { return nodes[p]; }).filter(Boolean);
-        if (!pts.length) continue;
-        const cum = [0];
-        for (let i = 1; i < pts.length; i++) {
-          cum.push(cum[i - 1] + Math.hypot(pts[i][0] - pts[i - 1][0], pts[i][1] - pts[i - 1][1]));
-        }
-        byRobot[e.robot].drives.push({ t: e.t, duration: e.duration, pts: pts, cum: cum });
-      } else if (e.type === "machine_state" && byMachine[e.machine]) {
-        byMachine[e.machine].states.push({ t: e.t, state: e.state });
-      } else if (e.type === "skill" && byRobot[e.robot] && e.status === "FINAL") {
-        const name = e.skill.split("{")[0];
-        const place = (/place="([^"]*)"/.exec(e.skill) || [])[1] || "";
-        const where = (/(side|shelf)="?([A-Za-z]+)/.exec(e.skill) || [])[2] || "";
-        if (name === "get_product_from") byRobot[e.robot].carry.push({ t: e.t, what: "from " + place + (where ? " " + where.toLowerCase() : "") });
-        else if (name === "bring_product_to") byRobot[e.robot].carry.push({ t: e.t, what: "" });
-      } else if (e.type === "workpiece_lost") {
-        const who = (/by ([CM]-R\d)/.exec(e.reason || "") || [])[1];
-        if (who && byRobot[who]) byRobot[who].carry.push({ t: e.t, what: "" });
-      }
-    }
-    for (const r of robots) {
-      if (!r.start) r.start = r.drives.length ? r.drives[0].pts[0] : [0, -0.5];
-    }
+    const model = { report: report, field: field, nodes: nodes, robots: robots, machines: machines, byRobot: byRobot, byMachine: byMachine };
+    addEvents(model, report.events);
     const points = report.points.map(function (p) {
       return { t: p["game-time"], team: p.team, points: p.points, reason: p.reason };
     }).sort(function (a, b) { return a.t - b.t; });
@@ -101,15 +108,15 @@
     const deliveries = report.deliveries.map(function (d) {
       return { t: d["game-time"], team: d.team, order: d.order, outcome: d.outcome, points: d.points };
     }).sort(function (a, b) { return a.t - b.t; });
-    return {
-      report: report, field: field, nodes: nodes, robots: robots, machines: machines,
-      points: points, deliveries: deliveries, end: report["game-time-end"] || 900,
-    };
+    model.points = points;
+    model.deliveries = deliveries;
+    model.end = report["game-time-end"] || 900;
+    return model;
   }
 
   function robotAt(robot, t) {
     const i = lastAt(robot.drives, t);
-    if (i < 0) return robot.start;
+    if (i < 0) return robot.start || (robot.drives.length ? robot.drives[0].pts[0] : [0, -0.5]);
     const d = robot.drives[i];
     const total = d.cum[d.cum.length - 1];
     if (t >= d.t + d.duration || total === 0 || d.duration <= 0) return d.pts[d.pts.length - 1];
@@ -238,20 +245,28 @@
     const app = document.getElementById("app");
     const report = JSON.parse(document.getElementById("report").textContent);
     const field = JSON.parse(document.getElementById("field").textContent);
-    const model = buildModel(report, field);
-    const teams = report.teams;
-    document.getElementById("team-cyan").textContent = teams[0] || "—";
-    document.getElementById("team-magenta").textContent = teams[1] || "—";
-    document.getElementById("seed").textContent = typeof report.seed === "number" ? "seed " + report.seed : "";
-    drawField(model, document.getElementById("field-svg"));
-    buildOrders(model, document.getElementById("orders"));
-    drawTimeline(model, document.getElementById("timeline"));
     const slider = document.getElementById("slider");
-    slider.max = String(model.end);
     const log = document.getElementById("points-log");
     const play = document.getElementById("play");
     const speed = document.getElementById("speed");
-    let now = 0, playing = false, lastFrame = 0, shownPoints = -1;
+    let model = null, now = 0, playing = false, lastFrame = 0, shownPoints = -1;
+
+    // (re)draw everything from the report: once for a replay, on news when live
+    function build() {
+      model = buildModel(report, field);
+      const teams = report.teams;
+      document.getElementById("team-cyan").textContent = teams[0] || "—";
+      document.getElementById("team-magenta").textContent = teams[1] || "—";
+      document.getElementById("seed").textContent = typeof report.seed === "number" ? "seed " + report.seed : "";
+      const svg = document.getElementById("field-svg"), orders = document.getElementById("orders");
+      const timeline = document.getElementById("timeline");
+      svg.textContent = ""; orders.textContent = ""; timeline.textContent = "";
+      drawField(model, svg);
+      buildOrders(model, orders);
+      drawTimeline(model, timeline);
+      slider.max = String(model.end);
+      shownPoints = -2;
+    }
 
     function render(t) {
       now = Math.max(0, Math.min(model.end, t));
@@ -343,8 +358,9 @@
       else if (event.key === "ArrowRight") render(now + 10);
       else if (event.key === "ArrowLeft") render(now - 10);
     });
-    window.simCtrlViewer = { render: render, model: model, robotAt: robotAt, setPlaying: setPlaying };
-    if (app.dataset.mode === "live") startLive(model, render);
+    build();
+    window.simCtrlViewer = { render: render, model: function () { return model; }, robotAt: robotAt, setPlaying: setPlaying };
+    if (app.dataset.mode === "live") startLive(app, report, build, render);
     const hash = /t=([\d.]+)/.exec(location.hash);
     render(hash ? Number(hash[1]) : 0);
     app.dataset.firstFrameMs = performance.now().toFixed(1);  // since navigation start
@@ -352,39 +368,76 @@
   }
 
   // ---- live mode: poll the local relay (sim-ctrl view --live) ---------------------------
-  function startLive(model, render) {
+  // The relay passes on what the refbox tells a following controller: game_state and
+  // points, game_setup (navgraph, machines, robots) and game_events (entries of the
+  // report's event log, activated orders). They are added to the page's report, which is
+  // drawn by the replay's renderer; between polls the clock runs on at the game's pace.
+  function startLive(app, report, build, render) {
     const status = document.getElementById("live-status");
-    const timeline = document.getElementById("timeline");
-    let next = 0, clockNow = 0;
+    let next = 0, clockNow = 0, clockAt = 0, rate = 0, phase = "", stateTime = 0;
     status.textContent = "live: waiting for the game";
-    function addPoints(p) {
-      const last = model.points.length ? model.points[model.points.length - 1] : { cyan: 0, magenta: 0 };
-      const entry = { t: p["game-time"], team: p.team, points: p.points, reason: p.reason, cyan: last.cyan, magenta: last.magenta };
-      if (p.team === "CYAN") entry.cyan += p.points; else entry.magenta += p.points;
-      model.points.push(entry);
+    function apply(u) {
+      if (u.kind === "setup") {
+        report.teams = u.teams; report.navgraph = u.navgraph; report.machines = u.machines;
+        report.robots = u.robots; report["game-time-end"] = u["production-end"] || report["game-time-end"];
+        return true;
+      }
+      if (u.kind === "events") {
+        for (const o of u.orders) if (!report.orders.some(function (x) { return x.id === o.id; })) report.orders.push(o);
+        report.orders.sort(function (a, b) { return a.id - b.id; });
+        for (const e of u.events) {
+          report.events.push(e);
+          if (e.type === "delivery") report.deliveries.push({ "game-time": e.t, team: e.team, order: e.order, outcome: e.outcome, points: e.points });
+        }
+        return true;
+      }
+      if (u.kind === "points") {
+        report.points.push({ "game-time": u["game-time"], team: u.team, points: u.points, reason: u.reason });
+        return true;
+      }
+      if (u.kind === "state") {
+        stateTime = u.game_time;
+        phase = u.phase;
+        status.textContent = "live: " + u.phase.toLowerCase() + (u.overtime ? " (overtime)" : "");
+        if (stateTime > report["game-time-end"]) { report["game-time-end"] = stateTime; return true; }
+      }
+      return false;
+    }
+    // the game's pace (game seconds per wall second), from the clocks of two polls
+    function clockSeen() {
+      const wall = performance.now();
+      if (stateTime > clockNow) {
+        rate = clockAt ? (stateTime - clockNow) / Math.max(0.001, (wall - clockAt) / 1000) : 0;
+        clockNow = stateTime; clockAt = wall;
+      } else if (!clockAt) clockAt = wall;
+    }
+    // the clock between two game_states: on at the pace seen so far, at most one game second
+    function liveTime() {
+      if (phase !== "PRODUCTION" || !rate) return clockNow;
+      return clockNow + Math.min(1, rate * (performance.now() - clockAt) / 1000);
+    }
+    let over = false;
+    function tick() {
+      if (over) return;
+      render(liveTime());
+      requestAnimationFrame(tick);
     }
     function poll() {
       fetch("/updates?since=" + next, { cache: "no-store" }).then(function (r) { return r.json(); }).then(function (doc) {
         next = doc.next;
-        let newPoints = false;
-        for (const u of doc.updates) {
-          if (u.kind === "points") { addPoints(u); newPoints = true; }
-          else if (u.kind === "state") {
-            clockNow = u.game_time;
-            status.textContent = "live: " + u.phase.toLowerCase() + (u.overtime ? " (overtime)" : "");
-            if (u.team_cyan) document.getElementById("team-cyan").textContent = u.team_cyan;
-            if (u.team_magenta) document.getElementById("team-magenta").textContent = u.team_magenta;
-          }
-        }
-        if (clockNow > model.end) model.end = clockNow;
-        if (newPoints) { timeline.textContent = ""; drawTimeline(model, timeline); }
-        render(clockNow);
+        let changed = false;
+        for (const u of doc.updates) if (apply(u)) changed = true;
+        clockSeen();
+        app.dataset.liveUpdates = String(next);
+        if (changed) build();
+        render(liveTime());
         if (doc.error) status.textContent = "live: " + doc.error;
-        if (doc.over) { status.textContent = "game over: loading the replay"; location.href = "/replay"; return; }
+        if (doc.over) { over = true; status.textContent = "game over: loading the replay"; location.href = "/replay"; return; }
         if (!doc.error) setTimeout(poll, POLL_MS);
       }).catch(function (error) { status.textContent = "live: lost the viewer server (" + error + ")"; });
     }
     poll();
+    requestAnimationFrame(tick);
   }
   const POLL_MS = 500;
 
