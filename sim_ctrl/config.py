@@ -62,6 +62,9 @@ RATING_PRIOR = 0.1
 ≈ 3.2, i.e. ±1370 Elo points): keeps a team that won or lost every game at a
 finite rating (4 games won of 4 put it ~700 Elo points up, not thousands), and
 moves a rating fitted on hundreds of games by a point or two."""
+HTML_REPLAYS = 50
+"""Games print-results --html writes a replay of (--replays): a 900 s game's replay
+is ~200 KB, so 50 make ~10 MB; the other games are listed without one."""
 RATING_ELO_BASE = 1500.0
 """Ratings print on the Elo scale: 1500 + 400/ln 10 · log-strength (so a 400
 point gap means 10:1 odds of a win against a loss)."""

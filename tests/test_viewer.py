@@ -144,6 +144,39 @@ def test_print_results_html_writes_the_site(report: dict[str, Any], tmp_path: Pa
         assert (site / f"{plot}.svg").is_file() and f'src="{plot}.svg"' in index
 
 
+def test_print_results_html_writes_at_most_replays_replays(
+    report: dict[str, Any], tmp_path: Path
+) -> None:
+    path = tmp_path / "jobs.sqlite"
+    store = SqliteJobStore(path)
+    names = [job_name("V", k, "ace", "bee") for k in range(1, 4)]
+    store.add_jobs([Job(n, "V", "ace", "bee", 5, JobParams({}, "", [])) for n in names])
+    for _ in names:
+        claim = store.claim("w", lease_seconds=60, retry_backoff_seconds=0)
+        assert claim is not None
+        store.complete(claim.job.name, claim.token, report)
+    store.close()
+    site = tmp_path / "site"
+    args = ["--db", str(path), "--html", str(site), "--no-ratings"]
+    out = runner.invoke(results_cli.print_results_app, [*args, "--replays", "1"])
+    assert out.exit_code == 0, out.output
+    index = (site / "index.html").read_text()
+    assert sorted(p.name for p in (site / "games").iterdir()) == ["V_000001_ace-vs-bee.html"]
+    assert index.count('href="games/') == 1
+    assert "Replays of the first 1 of 3 counted games" in index
+    for name in names:  # every game is listed, with or without its replay
+        assert f">{name}<" in index
+    # --replays 0: none; a cap that holds every game: no note
+    out = runner.invoke(results_cli.print_results_app, [*args, "--replays", "0"])
+    assert out.exit_code == 0 and 'href="games/' not in (site / "index.html").read_text()
+    out = runner.invoke(results_cli.print_results_app, [*args, "--replays", "3"])
+    assert out.exit_code == 0, out.output
+    index = (site / "index.html").read_text()
+    assert index.count('href="games/') == 3 and "Replays of the first" not in index
+    out = runner.invoke(results_cli.print_results_app, [*args, "--replays", "-1"])
+    assert out.exit_code == 2 and "--replays" in out.output
+
+
 def get(url: str) -> bytes:
     with urllib.request.urlopen(url, timeout=10) as response:
         return bytes(response.read())

@@ -28,7 +28,7 @@ import typer
 
 from sim_ctrl.cli.app import command_app, documented, run
 from sim_ctrl.cli.options import DbOption, FormatOption, OutputFormat, resolve_db
-from sim_ctrl.config import RATING_BOOTSTRAP_SAMPLES
+from sim_ctrl.config import HTML_REPLAYS, RATING_BOOTSTRAP_SAMPLES
 from sim_ctrl.errors import PermanentError, StoreError
 from sim_ctrl.jobs.model import Job, JobState
 from sim_ctrl.results import format as fmt
@@ -100,6 +100,7 @@ def _dump(doc: Any) -> None:
         "print-results -t Cup --individual-games --format json",
         "print-results -t Cup --requeue-invalid greedy",
         "print-results -t Cup --html site/  # then open site/index.html",
+        "print-results -t Cup --html site/ --replays 500",
     ],
 )
 def print_results(
@@ -151,11 +152,20 @@ def print_results(
         Path | None,
         typer.Option(
             "--html",
-            help="Also write a report site into this folder: standings, ratings, plots "
-            "and a replay per game (index.html).",
+            help="Also write a report site into this folder: standings, ratings, plots, "
+            "every game and a replay of the first --replays games (index.html).",
             show_default=False,
         ),
     ] = None,
+    replays: Annotated[
+        int,
+        typer.Option(
+            "--replays",
+            min=0,
+            help="With --html: write a replay of at most this many games (the first "
+            "counted ones, ~200 KB each); the others are listed without one.",
+        ),
+    ] = HTML_REPLAYS,
     output: FormatOption = OutputFormat.TABLE,
     db: DbOption = None,
     team: Annotated[
@@ -182,7 +192,7 @@ def print_results(
     if html is not None:
         from sim_ctrl.cli.view import write_tournament_site
 
-        write_tournament_site(command, db, html, results, rated)
+        write_tournament_site(command, db, html, results, rated, replays)
     if output is OutputFormat.JSON:
         doc = results.to_dict()
         if rated is not None:

@@ -163,7 +163,7 @@ view_app = command_app(view, "view")
 
 
 def write_tournament_site(
-    command: str, db: str | None, folder: Path, results: Any, ratings: Any
+    command: str, db: str | None, folder: Path, results: Any, ratings: Any, replays: int
 ) -> None:
     """print-results --html: the tournament site (standings, ratings, plots, a replay per game)."""
     from sim_ctrl.results import series
@@ -176,7 +176,12 @@ def write_tournament_site(
         counted = [row.job for row in results.games if row.counted]
         try:
             index = write_site(
-                folder, results, ratings, series.counted_summaries(summaries, counted), store.report
+                folder,
+                results,
+                ratings,
+                series.counted_summaries(summaries, counted),
+                store.report,
+                replays,
             )
         except OSError as error:
             _usage_error(command, f"cannot write the site into {folder}: {error.strerror}")

@@ -3,8 +3,11 @@
 `write_site` writes DIR/index.html (standings, ratings with intervals, the
 top-two verdict, points per game, the plots as SVG files beside it, and
 every game with its score and a link to its replay) and DIR/games/<job>.html,
-one self-contained replay per counted game (`sim_ctrl.viewer.replay`). All
-links are relative: the folder can be copied or served as it is. Called by
+one self-contained replay (`sim_ctrl.viewer.replay`) for each of the first
+`replays` counted games in the games' order (--replays; a replay is ~200 KB,
+so a tournament of thousands of games does not write gigabytes): the other
+games are listed without a link, and the page says so. All links are
+relative: the folder can be copied or served as it is. Called by
 `sim_ctrl.cli.results` (print-results).
 """
 
@@ -17,6 +20,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from sim_ctrl.config import HTML_REPLAYS
 from sim_ctrl.results.ratings import Ratings
 from sim_ctrl.results.standings import Results
 
@@ -45,6 +49,7 @@ def write_site(
     ratings: Ratings | None,
     summaries: Mapping[str, Mapping[str, Any]],
     report_of: Callable[[str], dict[str, Any] | None],
+    replays: int = HTML_REPLAYS,
 ) -> Path:
     """Write the site into `folder` (created); returns the index page's path.
 
@@ -53,6 +58,7 @@ def write_site(
         ratings: the ratings (None: --no-ratings).
         summaries: report summaries of the counted games, by job name (plots).
         report_of: the full report of a job (for its replay), or None.
+        replays: at most this many replays (the first counted games); 0: none.
     """
     from sim_ctrl.results import plots, series
     from sim_ctrl.viewer.replay import replay_html
@@ -73,10 +79,9 @@ def write_site(
         )
     for name, figure in figures.items():
         plots.save(figure, folder / f"{name}.svg")
-    replays: dict[str, str] = {}
-    for row in results.games:
-        if not row.counted:
-            continue
+    links: dict[str, str] = {}
+    counted = [row for row in results.games if row.counted]
+    for row in counted[: max(0, replays)]:
         report = report_of(row.job)
         if report is None:
             continue
@@ -86,9 +91,11 @@ def write_site(
         except ValueError as error:
             log.warning("no replay of %s: %s", row.job, error)
             continue
-        replays[row.job] = f"games/{path.name}"
+        links[row.job] = f"games/{path.name}"
+    capped = len(counted) > max(0, replays)
     index = folder / "index.html"
-    index.write_text(_index(results, ratings, list(figures), replays), encoding="utf-8")
+    text = _index(results, ratings, list(figures), links, replays if capped else None)
+    index.write_text(text, encoding="utf-8")
     return index
 
 
@@ -111,7 +118,11 @@ class _Raw(str):
 
 
 def _index(
-    results: Results, ratings: Ratings | None, plot_names: list[str], replays: dict[str, str]
+    results: Results,
+    ratings: Ratings | None,
+    plot_names: list[str],
+    replays: dict[str, str],
+    cap: int | None,
 ) -> str:
     from sim_ctrl.results.format import score_text
 
@@ -168,6 +179,13 @@ def _index(
     parts.append("<h2>Plots</h2><div class=plots>")
     parts += [f'<img src="{name}.svg" alt="{name}">' for name in plot_names]
     parts.append("</div><h2>Games</h2>")
+    if cap is not None:
+        counted = sum(g.counted for g in results.games)
+        parts.append(
+            f'<p class="replays">Replays of the first {cap} of {counted} counted games '
+            f"(print-results --replays {cap}); the other games are listed without one "
+            "(sim-ctrl view --job NAME writes any game's replay).</p>"
+        )
     rows = []
     for g in results.games:
         link = replays.get(g.job)
