@@ -226,6 +226,21 @@ def test_astar_matches_dijkstra(
                 assert graph.cost(start, goal) == pytest.approx(reference[goal], abs=1e-9)
 
 
+def test_cost_stopped_at_the_goal_is_the_full_searchs(
+    games: dict[int, tuple[dict[str, MachinePlacement], NavGraph]],
+) -> None:
+    """`cost` stops its search at the goal (a drive's legs are neighbours): the
+    number is bit for bit the one a search of the whole graph gives, so games
+    do not change."""
+    for seed in (0, 3, 42):
+        _, graph = games[seed]
+        fresh = NavGraph(graph.nodes.values(), graph.edges(), graph.machines)
+        for start in graph.nodes:
+            whole = dict(fresh._dijkstra(start))
+            for goal in graph.nodes:
+                assert fresh.cost(start, goal) == whole[goal]
+
+
 def test_path_to_itself(graph: NavGraph) -> None:
     """search_path: a path from a node to itself has one node and cost 0."""
     assert graph.search_path("C-BS-O", "C-BS-O") == Path(("C-BS-O",), 0.0)

@@ -141,6 +141,9 @@ class NavGraph:
         self._obstacles = [Obstacle.of(m) for m in self.machines]
         self._order = {name: i for i, name in enumerate(self.nodes)}
         self._dist: dict[str, dict[str, float]] = {}
+        """Every node's cost from a source (pairwise_costs)."""
+        self._pair: dict[tuple[str, str], float] = {}
+        """`cost`'s answers."""
         # Paths may start or end at a machine side or a start spot but never pass
         # through one: a robot docked there would be in the way.
         self._terminal = frozenset(
@@ -323,19 +326,25 @@ class NavGraph:
         return Path(path.nodes, path.cost + math.hypot(first.x - x, first.y - y))
 
     def cost(self, a: str, b: str) -> float:
-        """Shortest path cost between two nodes, metres (cached per source node).
+        """Shortest path cost between two nodes, metres (remembered).
 
         Raises:
             NavGraphError: For an unknown node or when no path exists.
         """
+        known = self._pair.get((a, b))
+        if known is not None:
+            return known
         self._check(a)
         self._check(b)
         dist = self._dist.get(a)
-        if dist is None:
-            dist = self._dist[a] = self._dijkstra(a)
-        if b not in dist:
+        # A robot's drive asks for the cost of each leg of its path, mostly between
+        # neighbours: a search stopped at `b` is far cheaper than all of `a`'s and
+        # gives the very same number (Dijkstra's order up to `b` does not change).
+        cost = dist.get(b) if dist is not None else self._dijkstra(a, b).get(b)
+        if cost is None:
             raise NavGraphError(f"no path from {a!r} to {b!r}")
-        return dist[b]
+        self._pair[(a, b)] = cost
+        return cost
 
     def pairwise_costs(self, names: Sequence[str]) -> list[tuple[str, str, float]]:
         """Costs between all ordered pairs of distinct nodes (get_pairwise_costs).
@@ -353,6 +362,9 @@ class NavGraph:
         unique = list(dict.fromkeys(names))
         for name in unique:
             self._check(name)
+        for name in unique:
+            if name not in self._dist:
+                self._dist[name] = self._dijkstra(name)
         return [(a, b, self.cost(a, b)) for a in unique for b in unique if a != b]
 
     # --- helpers ---
@@ -365,7 +377,9 @@ class NavGraph:
             raise NavGraphError(f"unknown navgraph node {name!r}{hint}")
         return node
 
-    def _dijkstra(self, source: str) -> dict[str, float]:
+    def _dijkstra(self, source: str, target: str | None = None) -> dict[str, float]:
+        """Shortest path costs from `source`; final for every node once `target`
+        (if given) is reached, where the search stops."""
         dist: dict[str, float] = {source: 0.0}
         tie = itertools.count()
         frontier: list[tuple[float, int, str]] = [(0.0, next(tie), source)]
@@ -374,6 +388,8 @@ class NavGraph:
             d, _, current = heapq.heappop(frontier)
             if current in done:
                 continue
+            if current == target:
+                break
             done.add(current)
             if current in self._terminal and current != source:
                 continue
