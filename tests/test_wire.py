@@ -27,6 +27,22 @@ def test_encode_is_one_compact_json_line_with_the_version() -> None:
     }
 
 
+@pytest.mark.parametrize(
+    "message",
+    [{}, {"id": 1, "result": {}}, {"jsonrpc": "1.0", "method": "x"}, {"method": "é", "params": []}],
+)
+def test_encode_gives_the_bytes_of_json_dumps_with_the_version_first(
+    message: dict[str, object],
+) -> None:
+    reference = json.dumps({"jsonrpc": "2.0", **message}, separators=(",", ":"), allow_nan=False)
+    assert encode(message) == (reference + "\n").encode()
+
+
+def test_encode_refuses_nan() -> None:
+    with pytest.raises(ValueError):
+        encode(msg.notification("step", {"game_time": float("nan")}))
+
+
 def test_encode_keeps_non_ascii_text_valid_utf8() -> None:
     data = encode(msg.notification("beacon", {"robot": "Ünïcødé ✓"}))
     assert decode(data.rstrip(b"\n"))["params"]["robot"] == "Ünïcødé ✓"

@@ -39,8 +39,19 @@ def encode(message: dict[str, Any]) -> bytes:
     Raises:
         ValueError: the message holds NaN or an infinity (not JSON).
     """
-    line = json.dumps({"jsonrpc": "2.0", **message}, separators=(",", ":"), allow_nan=False)
+    if not isinstance(message, dict) or "jsonrpc" in message:
+        line = _ENCODER.encode({"jsonrpc": "2.0", **message})
+    else:
+        # The version spliced in front: the same bytes as encoding a copy with
+        # "jsonrpc" first, without the copy (every message of a game comes here).
+        body = _ENCODER.encode(message)
+        line = _VERSION + body[1:] if len(body) > 2 else _VERSION[:-1] + "}"
     return (line + "\n").encode()
+
+
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+"""One encoder for every message: `json.dumps` with options builds a new one per call."""
+_VERSION = '{"jsonrpc":"2.0",'
 
 
 def decode(line: bytes) -> dict[str, Any]:

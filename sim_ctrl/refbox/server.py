@@ -62,6 +62,9 @@ HELLO = "hello"
 STEP = "step"
 GAME_OVER = "game_over"
 POINTS = "points"
+YIELD_SECONDS = 0.001
+"""Wall seconds a lockstep game runs on at most without letting the event loop
+run (instants nobody is waited at: every client asleep, unresponsive or gone)."""
 LAST_SYNC_SECONDS = 0.5
 """Wall seconds the refbox waits at most for the answers to the game's last step."""
 MAX_WRITE_BUFFER = 16 * 1024 * 1024
@@ -137,15 +140,17 @@ class Client:
     def send(self, message: dict[str, Any]) -> None:
         if self.closed:
             return
+        self.send_encoded(self.encode(message))
+
+    def encode(self, message: dict[str, Any]) -> bytes:
         try:
-            line = encode(message)
+            return encode(message)
         except (ValueError, TypeError, RecursionError) as error:
             # Only a bug can get here (ids and values are checked on the way in);
             # the client still gets an answer it can parse.
             log.error("cannot encode a message for %s: %s", self.peer, error)
             request_id = message.get("id") if msg.valid_id(message.get("id")) else None
-            line = encode(msg.error(request_id, msg.INTERNAL_ERROR, "internal error"))
-        self.send_encoded(line)
+            return encode(msg.error(request_id, msg.INTERNAL_ERROR, "internal error"))
 
     def send_encoded(self, data: bytes) -> None:
         if self.closed:
@@ -153,6 +158,14 @@ class Client:
         if not self.outbox:
             asyncio.get_running_loop().call_soon(self.flush)
         self.outbox.append(data)
+
+    def write_now(self, data: list[bytes]) -> None:
+        """Queue `data` after what is waiting and write it all now, in one write
+        (a lockstep round's news and step: the refbox waits for the sync next)."""
+        if self.closed:
+            return
+        self.outbox.extend(data)
+        self.flush()
 
     def flush(self) -> None:
         if self.closed or not self.outbox:
@@ -356,6 +369,9 @@ class RefboxServer:
     # ------------------------------------------------------------------
     async def _run_lockstep(self) -> None:
         game = self.game
+        assert self._loop is not None
+        loop = self._loop
+        yield_at = loop.time() + YIELD_SECONDS
         while game.phase is not GamePhase.POST_GAME:
             waited = False
             for _ in range(game.config.max_rounds_per_instant):
@@ -365,10 +381,14 @@ class RefboxServer:
                 waited = await self._await_syncs(due) or waited
                 self._apply_deferred()
                 game.engine.run_due()
-            if not waited:
-                # Nothing awaited at this instant, so nothing let the event loop run:
-                # let it accept late connections and read what clients sent.
+            if waited:
+                yield_at = loop.time() + YIELD_SECONDS
+            elif loop.time() >= yield_at:
+                # Nothing awaited for a while, so nothing let the event loop run: let
+                # it accept late connections and read what clients sent. (Not at each
+                # such instant: they are many, and a loop iteration is not free.)
                 await asyncio.sleep(0)
+                yield_at = loop.time() + YIELD_SECONDS
             if not game.engine.run_instant():
                 break
 
@@ -555,29 +575,33 @@ class RefboxServer:
         """Send each team its news and a step; return the clients due to sync."""
         due = []
         now = self.game.now
+        step = b""
         for team in self.game.teams:
             # Nothing while the team sleeps and only the game_state tick is new.
             messages = self.game.collect_messages(team, self._sleep_until(team))
             if not messages:
                 continue
-            step = encode(msg.notification(STEP, {"game_time": round(now, 3)}))
+            step = step or encode(msg.notification(STEP, {"game_time": round(now, 3)}))
             encoded = [encode(message) for message in messages]
+            encoded.append(step)
             # Encoded once for all, unless some client hears only part of it.
             mixed = any(m.get("method") == msg.TEAM_MESSAGE for m in messages)
             for client in self.clients:
                 if client.team is not team or client.closed:
                     continue
                 if client.role == "robot" or mixed:
-                    for message in self._visible(client, messages):
-                        client.send(message)
+                    data = [client.encode(m) for m in self._visible(client, messages)]
+                    data.append(step)
                 else:
-                    for data in encoded:
-                        client.send_encoded(data)
-                client.send_encoded(step)
+                    data = encoded
                 if wait and now >= client.sync_until:
                     client.awaiting_sync = True
                     client.synced.clear()
                     due.append(client)
+                    client.write_now(data)  # the sync is awaited next: write at once
+                else:
+                    for line in data:
+                        client.send_encoded(line)
         self._tell_controllers()
         return due
 
