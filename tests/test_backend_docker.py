@@ -88,12 +88,20 @@ REFBOX_SERVICE = {
 }
 
 
+POD_IP = [{"name": "POD_IP", "valueFrom": {"fieldRef": {"fieldPath": "status.podIP"}}}]
+"""The cyan pod reads its IP (so it gets an infra container, the magenta pod does not)."""
+
+
 def served_game(answer: str) -> list[dict[str, Any]]:
     """A refbox stand-in behind Service refbox, a cyan pod serving too, an idle magenta pod."""
     return [
         REFBOX_SERVICE,
         pod("rcll-sim", SIM, python("refbox", SERVE, "4444", f"refbox of {answer}")),
-        pod("agent-cyan", team("cyan"), python("agent", SERVE, "5000", f"cyan of {answer}")),
+        pod(
+            "agent-cyan",
+            team("cyan"),
+            python("agent", SERVE, "5000", f"cyan of {answer}", env=POD_IP),
+        ),
         pod("agent-magenta", team("magenta"), python("agent", "import time; time.sleep(300)")),
     ]
 
@@ -141,7 +149,7 @@ def container_id(handle: DockerHandle, pod_name: str) -> str:
 def pod_ip(engine: DockerEngine, handle: DockerHandle, pod_name: str) -> str:
     networks = json.loads(
         engine.docker(
-            "inspect", "--format", "{{json .NetworkSettings.Networks}}", handle.infra[pod_name]
+            "inspect", "--format", "{{json .NetworkSettings.Networks}}", handle.holder(pod_name)
         )
     )
     return str(next(iter(networks.values()))["IPAddress"])
@@ -168,6 +176,11 @@ def test_a_team_reaches_its_refbox_only(
     first = backend.launch(served_game("A"), context(ns("sim-iso-a-1")))
     second = backend.launch(served_game("B"), context(ns("sim-iso-b-1")))
     cyan = pod_ip(docker_engine, first, "agent-cyan")
+    assert list(first.infra) == ["agent-cyan"]  # the other pods: their one container holds it
+    cyan_env = docker_engine.docker(
+        "inspect", "--format", "{{json .Config.Env}}", container_id(first, "agent-cyan")
+    )
+    assert f"POD_IP={cyan}" in json.loads(cyan_env)
     other_refbox = pod_ip(docker_engine, second, "rcll-sim")
     host = own_address()
     results = probe(
@@ -340,7 +353,7 @@ def test_cleanup_removes_only_dead_claims_of_its_store(
     other = backend.launch(served_game("C"), context(ns("sim-other-1"), "claim-1", STORE_Y))
     removed = backend.cleanup(STORE_X, lambda job, claim: claim == "claim-2")
     assert removed == [
-        f"{dead.context.namespace} (T:{dead.context.namespace}): 6 container(s), 3 network(s)"
+        f"{dead.context.namespace} (T:{dead.context.namespace}): 4 container(s), 2 network(s)"
     ]
 
     def remaining(handle: DockerHandle) -> tuple[int, int]:
@@ -350,7 +363,7 @@ def test_cleanup_removes_only_dead_claims_of_its_store(
         return len(containers), len(networks)
 
     assert remaining(dead) == (0, 0)
-    assert remaining(live) == (6, 3) and remaining(other) == (6, 3)
+    assert remaining(live) == (4, 2) and remaining(other) == (4, 2)
     backend.teardown(live)
     assert remaining(live) == (0, 0)
 
@@ -370,16 +383,16 @@ def test_a_leftover_of_a_dead_claim_is_replaced_and_one_of_another_store_refused
         claims = docker_engine.docker(
             "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
         ).split()
-        assert claims == ["claim-2"] * 6
+        assert claims == ["claim-2"] * 4
         # Another store's runner (another suite on the engine) never removes that game.
-        refused = rf"network {namespace}-sim already .* claim claim-2 of job T:{namespace}"
+        refused = rf"network {namespace}-\w+ already .* claim claim-2 of job T:{namespace}"
         with pytest.raises(TemporaryError, match=refused):
             backend.launch(served_game("C"), context(namespace, "claim-1", STORE_Y))
         assert (
             docker_engine.docker(
                 "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
             ).split()
-            == ["claim-2"] * 6
+            == ["claim-2"] * 4
         )
     finally:
         killed.teardown(leftover)

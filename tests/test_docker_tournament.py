@@ -35,6 +35,9 @@ RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
 REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 WAIT = 120.0
 """Wall seconds any wait of a test may take (a loaded engine on two cores is slow)."""
+GAME_CONTAINERS = 5
+"""A game's containers on the engine: the sim pod's infra, refbox and run-game, one agent
+per team (a pod of one container holds its own network)."""
 
 RUN = secrets.token_hex(3)
 T = f"T{RUN}"
@@ -185,7 +188,7 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
     )
     try:
         deadline = time.monotonic() + WAIT
-        while len(game_objects(on_engine, store, job.name, running=True)) < 7:
+        while len(game_objects(on_engine, store, job.name, running=True)) < GAME_CONTAINERS:
             assert time.monotonic() < deadline, "the first try's game never ran"
             time.sleep(0.2)
         (claim,) = {
@@ -197,7 +200,7 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
         first.send_signal(signal.SIGKILL)
         first.communicate(timeout=WAIT)
         assert (
-            len(game_objects(on_engine, store, job.name)) == 7
+            len(game_objects(on_engine, store, job.name)) == GAME_CONTAINERS
         )  # a dead runner tears nothing down
         time.sleep(2.5)  # the lease runs out
         second = subprocess.run(

@@ -4,15 +4,23 @@
 imports the docker SDK. The pod plans come from `backends.pods`; this module
 only decides how to start, watch and stop them:
 
-- networks: one per game for the sim pod and one per team colour, all
-  `internal` (no way out of the machine). The sim pod (every pod that is not
-  a team's) joins every network of its game, a team's pods only their own
-  colour's, so a team reaches the refbox and nothing of the other team or of
-  another game (the Docker counterpart of a NetworkPolicy);
-- a pod is an infra container that holds the pod's network namespace, its
-  hostname and, on every network it joins, the aliases of every Service whose
-  selector matches it (all DNS forms: `refbox`, `refbox.<ns>`, ...); the
-  pod's containers join it with `network_mode=container:<infra>`;
+- networks: one per team colour, plus one for the sim pods when a game has
+  more than one (or no team pod), all `internal` (no way out of the
+  machine). The sim pod (every pod that is not a team's) joins every network
+  of its game, a team's pods only their own colour's, so a team reaches the
+  refbox and nothing of the other team or of another game (the Docker
+  counterpart of a NetworkPolicy);
+- launch overlaps what the engine lets overlap: the networks are created
+  together, then each pod on its own (its infra container starts while its
+  containers are created); teardown removes every container at once, then
+  the networks;
+- a pod of several containers is an infra container that holds the pod's
+  network namespace, its hostname and, on every network it joins, the
+  aliases of every Service whose selector matches it (all DNS forms:
+  `refbox`, `refbox.<ns>`, ...); the pod's containers join it with
+  `network_mode=container:<infra>`. A pod of one container (whose
+  manifest does not read its pod IP) needs none: that container holds the
+  network, hostname and aliases itself;
 - a container gets its manifest's command, args, env, working dir and
   limits (`nano_cpus`, `mem_limit` without swap); volume files (Secrets)
   are bind-mounted read-only from a folder of the game, one copy per
@@ -90,8 +98,8 @@ INFRA_COMMAND = ["sleep", "infinity"]
 """What an infra container runs: nothing, it only holds the pod's network namespace."""
 INFRA_MEMORY = 32 * 2**20
 """Bytes an infra container may use."""
-PARALLEL_CALLS = 4
-"""Engine calls of one launch or teardown in flight at once."""
+PARALLEL_CALLS = 8
+"""Engine calls of one launch or teardown in flight at once (a game has 3 pods, 7 containers)."""
 POLL_SECONDS = 0.05
 """Wall seconds between two looks at the game's container states in `wait`."""
 SIM_IMAGES = frozenset({"sim-ctrl/rcll-sim", "sim-ctrl/agent", "sim-ctrl/controller"})
@@ -121,6 +129,13 @@ class DockerHandle(Handle):
     containers: list[_Container] = field(default_factory=list)
     files_dir: Path | None = None
     torn_down: bool = False
+
+    def holder(self, pod: str) -> str:
+        """The container holding the pod's network: its infra container or its only one."""
+        if pod in self.infra:
+            return self.infra[pod]
+        (only,) = [c.id for c in self.containers if c.pod == pod]
+        return only
 
 
 class DockerBackend(Backend):
@@ -155,6 +170,7 @@ class DockerBackend(Backend):
         self.poll_seconds = poll_seconds
         self._api: docker.APIClient | None = None
         self._lock = threading.Lock()
+        self._leftovers = threading.Lock()
         self._known_images: set[str] = set()
 
     # ---- the interface ------------------------------------------------------------
@@ -232,10 +248,9 @@ class DockerBackend(Backend):
         try:
             if self.logs_dir is not None:
                 self._keep_logs(own)
-            self._remove_containers([c.id for c in own.containers])
-            self._remove_containers(list(own.infra.values()))
-            for network in own.networks:
-                self._remove_network(network)
+            # All at once: a pod's containers die with their infra container anyway.
+            self._remove_containers([c.id for c in own.containers] + list(own.infra.values()))
+            self._remove_networks(own.networks)
         except TemporaryError as error:
             log.error(
                 "%s: teardown incomplete (cleanup removes the rest): %s",
@@ -264,8 +279,7 @@ class DockerBackend(Backend):
             if not claim or is_live(job_name, claim):
                 continue
             self._remove_containers(ids)
-            for network in nets:
-                self._remove_network(network)
+            self._remove_networks(nets)
             for folder in Path(tempfile.gettempdir()).glob(f"sim-ctrl-docker-{namespace}-*"):
                 shutil.rmtree(folder, ignore_errors=True)
             removed.append(
@@ -285,13 +299,24 @@ class DockerBackend(Backend):
 
     # ---- launching ------------------------------------------------------------------
     def _launch(self, plan: pods.GamePlan, objects: list[Manifest], handle: DockerHandle) -> None:
+        """Networks side by side, then each pod on its own: infra container, containers, start.
+
+        Every engine call waits on the engine, so independent calls overlap: the
+        game's networks are created together, and each pod runs its own
+        pipeline (create the infra container; start it while its containers are
+        created; start them), so no pod waits for the slowest infra container.
+        """
         context = handle.context
         labels = _labels(context)
         colors = sorted({p.team_color or "team" for p in plan.pods if p.is_team})
-        wanted = {"sim": f"{context.namespace}-sim"}
-        wanted.update({color: f"{context.namespace}-{color}" for color in colors})
+        wanted = {color: f"{context.namespace}-{color}" for color in colors}
+        if not wanted or sum(not p.is_team for p in plan.pods) > 1:
+            # Sim pods talk among themselves on a network no team joins; a lone sim pod
+            # (the usual game) has nobody to talk to there, and the game one network less.
+            wanted = {"sim": f"{context.namespace}-sim", **wanted}
         api = self._client()
-        for network in wanted.values():
+
+        def create_network(network: str) -> str:
             made = self._create_named(
                 "network",
                 network,
@@ -305,56 +330,65 @@ class DockerBackend(Backend):
                     check_duplicate=True,
                 ),
             )
-            handle.networks.append(made["Id"])
-        # Pods are independent until their containers start: create them side by side
-        # (each engine call waits on the engine; the calls overlap).
-        with ThreadPoolExecutor(max_workers=PARALLEL_CALLS) as pool:
-            joins = {
-                pod.name: [wanted[pod.team_color or "team"]]
-                if pod.is_team
-                else list(wanted.values())
-                for pod in plan.pods
-            }
-            infra_of = dict(
-                zip(
-                    joins,
-                    pool.map(
-                        lambda pod: self._start_infra(
-                            pod, plan.aliases(pod), joins[pod.name], labels, handle
-                        ),
-                        plan.pods,
-                    ),
-                    strict=True,
-                )
-            )
-            ips = dict(
-                zip(
-                    joins,
-                    pool.map(lambda name: self._ip_of(infra_of[name], joins[name][0]), joins),
-                    strict=True,
-                )
-            )
-            # Planned again now that the pods' IPs are known (fieldRef status.podIP).
-            replanned = pods.plan_game(objects, context, pod_ip=lambda pod: ips.get(pod, ""))
-            wanted_containers = [(pod, c) for pod in replanned.pods for c in pod.containers]
+            with self._lock:
+                handle.networks.append(made["Id"])
+            return str(made["Id"])
 
-            def create(entry: tuple[pods.PodPlan, pods.ContainerPlan]) -> _Container:
-                pod, container = entry
-                made = self._create(pod, container, infra_of[pod.name], labels, handle)
-                with self._lock:
-                    handle.containers.append(made)
-                return made
+        # Which pods' containers read their pod's IP (fieldRef status.podIP): only
+        # those wait for their infra container to be inspected and are planned again.
+        asks_ip: set[str] = set()
 
-            created = list(pool.map(create, wanted_containers))
-            handle.containers.sort(key=lambda c: created.index(c))
+        def note_ip(pod: str) -> str:
+            asks_ip.add(pod)
+            return ""
+
+        pods.plan_game(objects, context, pod_ip=note_ip)
+        order = {(pod.name, c.name): n for n, (pod, c) in enumerate(_entries(plan))}
+
+        def run_pod(pod: pods.PodPlan) -> None:
+            joins = [wanted[pod.team_color or "team"]] if pod.is_team else list(wanted.values())
+            aliases = plan.aliases(pod)
+            planned = pod
+            if len(pod.containers) == 1 and pod.name not in asks_ip:
+                # One container: it holds the pod's network itself (no infra container).
+                made = [self._create(pod, pod.containers[0], (joins, aliases), labels, handle)]
+            elif pod.name in asks_ip:
+                infra = self._create_infra(pod, aliases, joins, labels, handle)
+                self._start_infra(pod, infra)
+                ip = self._ip_of(infra, joins[0])
+                replanned = pods.plan_game(objects, context, pod_ip=lambda _pod: ip)
+                (planned,) = [p for p in replanned.pods if p.name == pod.name]
+                made = [self._create(planned, c, infra, labels, handle) for c in planned.containers]
+            else:  # the infra container starts while its pod's containers are created
+                infra = self._create_infra(pod, aliases, joins, labels, handle)
+                with ThreadPoolExecutor(max_workers=1) as side:
+                    started = side.submit(self._start_infra, pod, infra)
+                    made = [
+                        self._create(planned, c, infra, labels, handle) for c in planned.containers
+                    ]
+                    started.result()
+            with self._lock:
+                handle.containers.extend(made)
+                handle.containers.sort(key=lambda c: order[(c.pod, c.name)])
 
             def start(entry: _Container) -> None:
                 with self._errors(f"start container {entry.key}"):
                     api.start(entry.id)
 
-            list(pool.map(start, created))
+            if len(made) == 1:
+                start(made[0])
+                return
+            with ThreadPoolExecutor(max_workers=len(made)) as side:
+                for result in [side.submit(start, entry) for entry in made]:
+                    result.result()
 
-    def _start_infra(
+        with ThreadPoolExecutor(max_workers=PARALLEL_CALLS) as pool:
+            for made_network in [pool.submit(create_network, n) for n in wanted.values()]:
+                made_network.result()
+            for pod_done in [pool.submit(run_pod, pod) for pod in plan.pods]:
+                pod_done.result()
+
+    def _create_infra(
         self,
         pod: pods.PodPlan,
         aliases: list[str],
@@ -362,6 +396,7 @@ class DockerBackend(Backend):
         labels: dict[str, str],
         handle: DockerHandle,
     ) -> str:
+        """The pod's infra container, created and connected to its networks (not started)."""
         api = self._client()
         name = f"{handle.context.namespace}-{pod.name}"
         endpoint = api.create_endpoint_config(aliases=aliases or None)
@@ -390,12 +425,16 @@ class DockerBackend(Backend):
                 networking_config=api.create_networking_config({networks[0]: endpoint}),
             ),
         )
-        handle.infra[pod.name] = created["Id"]
+        with self._lock:
+            handle.infra[pod.name] = created["Id"]
         with self._errors(f"connect pod {pod.name} to its networks"):
             for network in networks[1:]:
                 api.connect_container_to_network(created["Id"], network, aliases=aliases or None)
-            api.start(created["Id"])
         return str(created["Id"])
+
+    def _start_infra(self, pod: pods.PodPlan, infra_id: str) -> None:
+        with self._errors(f"start the infra container of pod {pod.name}"):
+            self._client().start(infra_id)
 
     def _ip_of(self, container_id: str, network: str) -> str:
         with self._errors("inspect an infra container"):
@@ -408,10 +447,13 @@ class DockerBackend(Backend):
         self,
         pod: pods.PodPlan,
         container: pods.ContainerPlan,
-        infra_id: str,
+        network: str | tuple[list[str], list[str]],
         labels: dict[str, str],
         handle: DockerHandle,
     ) -> _Container:
+        """Create one container in its pod's infra container's network (`network`: its id),
+        or, for a pod of one container, on the pod's networks itself (`network`: the
+        networks and the pod's Service aliases), with the pod's hostname."""
         api = self._client()
         binds = self._write_files(pod, container, handle)
         limits: dict[str, Any] = {}
@@ -432,8 +474,18 @@ class DockerBackend(Backend):
             if pod.is_team
             else {"tmpfs": {path: "rw" for path in container.scratch_dirs} or None}
         )
+        own: dict[str, Any] = {}
+        if isinstance(network, str):
+            mode = f"container:{network}"
+        else:
+            (mode, *more), aliases = network
+            endpoint = api.create_endpoint_config(aliases=aliases or None)
+            own = {
+                "hostname": pod.hostname[:63],
+                "networking_config": api.create_networking_config({mode: endpoint}),
+            }
         host_config = api.create_host_config(
-            network_mode=f"container:{infra_id}",
+            network_mode=mode,
             cap_drop=["ALL"],
             security_opt=["no-new-privileges"],
             binds=binds or None,
@@ -455,8 +507,13 @@ class DockerBackend(Backend):
                 user=TEAM_USER if pod.is_team else None,
                 labels={**labels, LABEL_POD: pod.name, LABEL_CONTAINER: container.name},
                 host_config=host_config,
+                **own,
             ),
         )
+        if not isinstance(network, str):
+            with self._errors(f"connect pod {pod.name} to its networks"):
+                for extra in more:
+                    api.connect_container_to_network(created["Id"], extra, aliases=aliases or None)
         return _Container(pod.name, container.name, str(created["Id"]), pod.is_team)
 
     def _create_named(
@@ -507,12 +564,37 @@ class DockerBackend(Backend):
                 name,
                 whose,
             )
+            with self._leftovers:  # the game's networks and pods are created side by side
+                self._remove_leftover(kind, object_id, labels, context)
+        with self._errors(f"create {kind} {name}"):
+            return create()
+
+    def _remove_leftover(
+        self, kind: str, object_id: str, labels: dict[str, str], context: GameContext
+    ) -> None:
+        """Remove the dead claim's whole game that `object_id` belongs to (at once: its
+        networks share containers), or only that object when it carries our own claim."""
+        claim = labels.get(LABEL_CLAIM, "")
+        if claim == context.claim:
             if kind == "network":
                 self._remove_network_and_users(object_id)
             else:
                 self._remove_containers([object_id])
-        with self._errors(f"create {kind} {name}"):
-            return create()
+            return
+        api = self._client()
+        filters = {"label": [f"{LABEL_NAMESPACE}={context.namespace}"]}
+        with self._errors("list a leftover game"):
+            containers = api.containers(all=True, filters=filters)
+            networks = api.networks(filters=filters)
+
+        def theirs(entry: dict[str, Any]) -> bool:
+            found = entry.get("Labels") or {}
+            return bool(
+                found.get(LABEL_CLAIM, "") == claim and found.get(LABEL_STORE) == context.store
+            )
+
+        self._remove_containers([e["Id"] for e in containers if theirs(e)])
+        self._remove_networks([e["Id"] for e in networks if theirs(e)])
 
     def _named(self, kind: str, name: str) -> tuple[dict[str, str], str | None]:
         """The labels and id of the network or container called exactly `name` (None: gone)."""
@@ -543,10 +625,11 @@ class DockerBackend(Backend):
         """The container's volume files on the host, bind-mounted read-only (one copy each)."""
         if not container.files:
             return []
-        if handle.files_dir is None:
-            handle.files_dir = Path(
-                tempfile.mkdtemp(prefix=f"sim-ctrl-docker-{handle.context.namespace}-")
-            )
+        with self._lock:  # the pods of a game are created side by side
+            if handle.files_dir is None:
+                handle.files_dir = Path(
+                    tempfile.mkdtemp(prefix=f"sim-ctrl-docker-{handle.context.namespace}-")
+                )
         folder = handle.files_dir / f"{pod.name}.{container.name}"
         folder.mkdir(mode=0o700)
         uid, gid = (int(part) for part in TEAM_USER.split(":")) if pod.is_team else (0, 0)
@@ -657,6 +740,15 @@ class DockerBackend(Backend):
             for result in [pool.submit(remove, i) for i in ids]:
                 result.result()
 
+    def _remove_networks(self, networks: list[str]) -> None:
+        if len(networks) < 2:
+            for network in networks:
+                self._remove_network(network)
+            return
+        with ThreadPoolExecutor(PARALLEL_CALLS) as pool:
+            for result in [pool.submit(self._remove_network, n) for n in networks]:
+                result.result()
+
     def _remove_network(self, network: str) -> None:
         try:
             self._client().remove_network(network)
@@ -714,10 +806,13 @@ def _labels(context: GameContext) -> dict[str, str]:
     }
 
 
+def _entries(plan: pods.GamePlan) -> list[tuple[pods.PodPlan, pods.ContainerPlan]]:
+    return [(pod, container) for pod in plan.pods for container in pod.containers]
+
+
 def _game_key(labels: dict[str, str]) -> tuple[str, str, str]:
     return (
         labels.get(LABEL_JOB, ""),
         labels.get(LABEL_CLAIM, ""),
         labels.get(LABEL_NAMESPACE, ""),
     )
-
