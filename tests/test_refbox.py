@@ -588,9 +588,9 @@ def test_connections_without_a_team_are_forgotten_when_they_close() -> None:
         silent.close()
         controller.close()
         gone.close()
-        # The team's clients stay, closed or not: the report counts their skipped steps.
-        wait_until(lambda: len(box.server.clients) == 2, what="only the team clients")
-        assert {c.team for c in box.server.clients} == {Team.CYAN, Team.MAGENTA}
+        # Closed team clients are forgotten too; the report still counts them.
+        wait_until(lambda: len(box.server.clients) == 1, what="only the open team client")
+        assert {c.team for c in box.server.clients} == {Team.CYAN}
         starter = box.client()
         starter.hello(**CONTROLLER)
         starter.result("start_game")

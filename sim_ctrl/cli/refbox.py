@@ -173,6 +173,21 @@ def refbox(
             "Connections that may wait for hello; a new one closes the oldest.",
         ),
     ] = None,
+    max_team_connections: Annotated[
+        int | None,
+        _opt(
+            "max_team_connections",
+            "Open connections one team may have after hello; a hello beyond it is refused.",
+        ),
+    ] = None,
+    max_team_events: Annotated[
+        int | None,
+        _opt(
+            "max_team_events",
+            "Skill, drive and prepare events one team may add to the report; "
+            "further ones are only counted.",
+        ),
+    ] = None,
     failed_hellos_per_minute: Annotated[
         float | None,
         _opt(
@@ -219,6 +234,8 @@ def refbox(
         "control_key_file": str(control_key_file) if control_key_file else None,
         "hello_timeout": hello_timeout,
         "max_pending_connections": max_pending_connections,
+        "max_team_connections": max_team_connections,
+        "max_team_events": max_team_events,
         "failed_hellos_per_minute": failed_hellos_per_minute,
         "hello_throttle_delay": hello_throttle_delay,
     }

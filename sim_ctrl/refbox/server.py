@@ -222,7 +222,14 @@ class RefboxServer:
         cyan = self._team(settings.team_cyan, settings.robots_cyan)
         magenta = self._team(settings.team_magenta, settings.robots_magenta)
         self.game = Game(settings.seed, cyan, magenta, rules)
+        self.game.team_event_cap = settings.max_team_events
         self.clients: list[Client] = []
+        """Open connections, and closed team connections until their deferred
+        requests are applied (then they are dropped: reconnecting does not grow it)."""
+        self._hellos: dict[Team, int] = {team: 0 for team in Team}
+        """Team connections that said hello, per team (report agents.<TEAM>.clients)."""
+        self._gone_skipped: dict[Team, int] = {team: 0 for team in Team}
+        """skipped_steps of the team's connections dropped from `clients`."""
         self.team_channel = TeamChannel()
         self.port = settings.port
         self._started = asyncio.Event()
@@ -339,8 +346,10 @@ class RefboxServer:
     def _finish(self) -> dict[str, Any]:
         for team, record in self.game.agents.items():
             team_clients = [c for c in self.clients if c.team is team]
-            record.extra["skipped_steps"] = sum(c.skipped_steps for c in team_clients)
-            record.extra["clients"] = len(team_clients)
+            record.extra["skipped_steps"] = self._gone_skipped[team] + sum(
+                c.skipped_steps for c in team_clients
+            )
+            record.extra["clients"] = self._hellos[team]
             if self.settings.time_mode == "lockstep":
                 spent = self._clock_spent_at.get(team)
                 budget = self.settings.wait_budget
@@ -539,6 +548,16 @@ class RefboxServer:
                     response = self._handle_safely(team, request)
                     if response is not None:
                         client.send(response)
+        if any(c.closed for c in self.clients):
+            for client in [c for c in self.clients if c.closed]:
+                self._drop(client)
+
+    def _drop(self, client: Client) -> None:
+        """Forget a closed connection, keeping what the report needs of it."""
+        if client in self.clients:
+            self.clients.remove(client)
+            if client.team is not None:
+                self._gone_skipped[client.team] += client.skipped_steps
 
     def _game_time_now(self) -> float:
         assert self._loop is not None
@@ -722,10 +741,10 @@ class RefboxServer:
         finally:
             client.close()
             self._client_gone(client)
-            if client.team is None:
-                # A controller or a connection that never said hello: nothing to keep.
-                # Team clients stay, for the skipped_steps and clients of the report.
-                self.clients.remove(client)
+            if not client.deferred:
+                # Requests it sent before closing are still applied with the step
+                # (`_apply_deferred` drops it then).
+                self._drop(client)
 
     def _check_pending(self) -> None:
         """Keep at most max_pending_connections waiting for hello, closing the
@@ -872,6 +891,14 @@ class RefboxServer:
             )
         if not _same_key(params.get("key"), self.keys[team]):
             return refuse(msg.FORBIDDEN, f"wrong crypto key for {setup.name}", close=True)
+        limit = self.settings.max_team_connections
+        if sum(1 for c in self.clients if c.team is team and not c.closed) >= limit:
+            return refuse(
+                msg.RATE_LIMITED,
+                f"{setup.name} already has {limit} open connections (max_team_connections); "
+                "close one first",
+                close=True,
+            )
         robot = ""
         if role == "robot":
             robot = params.get("robot", "")
@@ -879,6 +906,7 @@ class RefboxServer:
             if not isinstance(robot, str) or robot not in own:
                 return refuse(msg.INVALID_PARAMS, f"robot must be one of {', '.join(own)}")
         client.role, client.team, client.robot = role, team, robot
+        self._hellos[team] += 1
         self._said_hello(client)
         hello = self.game.referee.hello(team)
         hello.update(

@@ -86,6 +86,16 @@ class RefboxSettings:
     after that each hello from it waits hello_throttle_delay before it is checked."""
     hello_throttle_delay: float = 1.0
     """Wall seconds a hello from a throttled source address waits."""
+    max_team_events: int = 5000
+    """Events one team's requests may add to the report's event log (skill, drive,
+    prepare, prepare_lost, off_limits); further ones are counted in the report's
+    agents.<TEAM>.team_events.dropped, not stored, so a team that spams cheap requests
+    cannot grow the report or the refbox. The reference agents add 450-650 in a
+    1,200 s game (900 s + overtime)."""
+    max_team_connections: int = 6
+    """Open connections (after hello) one team may have: a central client and 3 robot
+    clients, plus 2 to reconnect while an old connection is still closing. A hello
+    beyond it is refused (-32003) and its connection closed."""
     rules: dict[str, Any] = field(default_factory=dict)
     """Overrides of the simulator's rules configuration."""
 
@@ -136,8 +146,11 @@ class RefboxSettings:
             raise ValueError("at least one team name is needed (team_cyan or team_magenta)")
         if self.max_skipped_steps < 1:
             raise ValueError("max_skipped_steps must be at least 1")
-        if self.max_pending_connections < 1:
-            raise ValueError("max_pending_connections must be at least 1")
+        for name in ("max_pending_connections", "max_team_connections"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1")
+        if self.max_team_events < 0:
+            raise ValueError("max_team_events must be at least 0")
         for name in (
             "rate_limit",
             "rate_burst",

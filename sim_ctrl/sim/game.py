@@ -37,6 +37,7 @@ from sim_ctrl.sim.orders import GameParameters, parameterize
 from sim_ctrl.sim.referee import Referee
 from sim_ctrl.sim.robots import Robot
 from sim_ctrl.sim.scoring import (
+    OBSTRUCTION_OVER_CAP_REASON,
     Product,
     Scoreboard,
     obstruction_entry,
@@ -52,6 +53,9 @@ KEPT_REJECTIONS = 20
 the rest are only counted by error code in the team's agent record."""
 REJECTION_MESSAGE_CHARS = 200
 """Longest error message a kept request_error event holds, characters."""
+TEAM_EVENT_KINDS = ("skill", "drive", "prepare", "prepare_lost", "off_limits")
+"""Event kinds a team's own requests cause, one or two per request: what
+`Game.team_event_cap` limits (the refbox sets it; see RefboxSettings.max_team_events)."""
 
 
 @dataclass
@@ -161,6 +165,11 @@ class Game:
 
         self.agents: dict[Team, AgentRecord] = {}
         self.rejections: dict[Team, Counter[int]] = {team: Counter() for team in Team}
+        self.team_event_cap: int | None = None
+        """Events of TEAM_EVENT_KINDS kept per team in the event log; the rest are only
+        counted (None: no cap; in-process agents are the platform's own code)."""
+        self.team_events: dict[Team, list[int]] = {team: [0, 0] for team in Team}
+        """Per team: [kept, dropped] events of TEAM_EVENT_KINDS."""
         self._outbox: dict[Team, list[dict[str, Any]]] = {team: [] for team in Team}
         self._dirty: dict[Team, set[str]] = {team: set() for team in Team}
         self._sleep_until: dict[Team, float] = {team: 0.0 for team in Team}
@@ -404,6 +413,19 @@ class Game:
     def log_event(self, kind: str, **data: Any) -> None:
         self.events.append({"t": round(self.now, 3), "type": kind, **data})
 
+    def log_team_event(self, team: Team, kind: str, /, **data: Any) -> bool:
+        """An event `team`'s requests caused (TEAM_EVENT_KINDS): logged while the
+        team is under `team_event_cap`, counted as dropped after that, so that one
+        team cannot grow the report (and the refbox) by spamming cheap requests."""
+        counts = self.team_events[team]
+        cap = self.team_event_cap
+        if cap is not None and counts[0] >= cap:
+            counts[1] += 1
+            return False
+        counts[0] += 1
+        self.log_event(kind, **data)
+        return True
+
     def machine_changed(self, machine: Machine, reason: str = "") -> None:
         data: dict[str, Any] = {"machine": machine.name, "state": str(machine.state)}
         if reason:
@@ -467,13 +489,23 @@ class Game:
 
     def off_limits(self, robot: Robot, skill: str, place: str, penalty: bool) -> None:
         """A skill of `robot` aimed at the other team's `place` was refused;
-        take, put and feed cost the obstruction penalty (rules decisions)."""
-        self.log_event(
-            "off_limits", robot=robot.name, team=str(robot.team), skill=skill, place=place
+        take, put and feed cost the obstruction penalty (rules decisions). Past the
+        team's event cap, the penalties are summed in one point entry."""
+        logged = self.log_team_event(
+            robot.team,
+            "off_limits",
+            robot=robot.name,
+            team=str(robot.team),
+            skill=skill,
+            place=place,
         )
         if penalty:
             points, reason = off_limits_entry(place, skill)
-            self.award(robot.team, points, reason)
+            if logged:
+                self.award(robot.team, points, reason)
+            elif self.running:
+                self.scoreboard.fold(self.now, robot.team, points, OBSTRUCTION_OVER_CAP_REASON)
+                self._mark(robot.team, msg.GAME_STATE)
 
     def is_exclusive(self, node: str) -> bool:
         return node in self._exclusive
@@ -497,7 +529,8 @@ class Game:
 
     def skill_changed(self, robot: Robot) -> None:
         info = robot.skill_info()
-        self.log_event(
+        self.log_team_event(
+            robot.team,
             "skill",
             robot=robot.name,
             id=info["id"],
@@ -509,7 +542,9 @@ class Game:
         self._mark(robot.team, msg.ROBOT_INFO)
 
     def robot_moved(self, robot: Robot, path: list[str], duration: float) -> None:
-        self.log_event("drive", robot=robot.name, path=path, duration=round(duration, 3))
+        self.log_team_event(
+            robot.team, "drive", robot=robot.name, path=path, duration=round(duration, 3)
+        )
         self._mark(robot.team, msg.ROBOT_INFO)
 
     # ------------------------------------------------------------------
@@ -526,5 +561,12 @@ class Game:
                     "total": counts.total(),
                     "by_code": {str(code): n for code, n in sorted(counts.items())},
                     "kept": min(counts.total(), KEPT_REJECTIONS),
+                }
+            if self.team_event_cap is not None:
+                kept, dropped = self.team_events[team]
+                record.extra["team_events"] = {
+                    "cap": self.team_event_cap,
+                    "kept": kept,
+                    "dropped": dropped,
                 }
         return build_report(self)

@@ -187,10 +187,10 @@ class Referee:
         if game.engine.stream(str(team)).chance(game.config.prepare_loss_probability):
             # docs/protocol.md: 10 % of broadcasts are lost; the agent sees it only in
             # the machine state.
-            game.log_event("prepare_lost", machine=machine.name, **instruction)
+            game.log_team_event(team, "prepare_lost", machine=machine.name, **instruction)
             return {"sent": True}
         outcome = machine.prepare(instruction)
-        game.log_event("prepare", machine=machine.name, outcome=outcome, **instruction)
+        game.log_team_event(team, "prepare", machine=machine.name, outcome=outcome, **instruction)
         return {"sent": True}
 
     def _exec_skill(self, team: Team, params: dict[str, Any]) -> dict[str, Any]:

@@ -19,7 +19,7 @@ import logging
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -302,6 +302,11 @@ def obstruction_entry(machine: str) -> tuple[int, str]:
     return OBSTRUCTION_POINTS, f"Obstruction: workpiece fed into opponent machine {machine}"
 
 
+OBSTRUCTION_OVER_CAP_REASON = "Obstruction: more tries at opponent machines (over the event cap)"
+"""The one entry that sums a team's obstruction penalties once its requests' events
+are no longer stored (`Game.team_event_cap`): the score stays exact, the log bounded."""
+
+
 def off_limits_entry(machine: str, skill: str) -> tuple[int, str]:
     """The −20 for a team whose robot tried `skill` (take, put or feed) at the
     opponent's machine `machine`: refused, and scored as an obstruction."""
@@ -344,6 +349,8 @@ class Scoreboard:
         # carries the score about twice a game second, so no rescan per message.
         self._summed = 0
         self._phase_sums: dict[Team, dict[str, int]] = {}
+        self._folds: dict[tuple[Team, str], int] = {}
+        """Index in `entries` of each (team, reason) that `fold` sums into."""
 
     def add(
         self, t: float, team: Team, points: int, reason: str, phase: str = PRODUCTION_PHASE
@@ -352,6 +359,20 @@ class Scoreboard:
         entry = PointEntry(round(t, 3), team, points, reason, phase)
         self.entries.append(entry)
         log.debug("%.1f %s %+d %s", t, team, points, reason)
+        return entry
+
+    def fold(self, t: float, team: Team, points: int, reason: str) -> PointEntry:
+        """Add `points` to the team's one entry for `reason` (created at `t`, the
+        first time): repeated penalties in one line instead of one line each."""
+        index = self._folds.get((team, reason))
+        if index is None:
+            self._folds[team, reason] = len(self.entries)
+            return self.add(t, team, points, reason)
+        old = self.entries[index]
+        entry = self.entries[index] = replace(old, points=old.points + points)
+        if index < self._summed:
+            sums = self._phase_sums.setdefault(team, {})
+            sums[old.phase] = sums.get(old.phase, 0) + points
         return entry
 
     def add_all(self, t: float, team: Team, entries: Iterable[tuple[int, str]]) -> list[PointEntry]:
