@@ -13,7 +13,8 @@ game) that waits for the job. Prints, in wall seconds after the kill:
    processes end with their runner: parent-death signal and watchdog);
 2. whether the killed runner's temporary work folder was left once the
    second runner had started (it sweeps the folders of dead runners);
-3. when the second runner claimed the job (lease expiry + retry backoff)
+3. when the second runner claimed the job (at the lease's expiry: an expired
+   lease skips the retry backoff)
    and when the job was completed.
 """
 

@@ -22,15 +22,17 @@ MAX_TRIES = 3
 """Attempts per job before it is `failed` (DESIGN: up to three tries)."""
 LEASE_SECONDS = 15.0
 """Wall seconds a claim stays valid without a heartbeat; then any runner may reclaim.
-A killed runner's game is played again after this plus the retry backoff (its
-processes end with it). Short, because the reclaim waits for it; not shorter,
-because a store that is busy for longer than it (another runner's long write, a
-slow disk) makes the running games lose their claims."""
+A killed runner's game is played again once it has run out (its processes end
+with it; an expired lease skips the retry backoff). Short, because the reclaim
+waits for it; not shorter, because a store that is busy for longer than it
+(another runner's long write, a slow disk) makes the running games lose their
+claims."""
 HEARTBEAT_SECONDS = 5.0
 """Wall seconds between heartbeats while a game runs: a third of the lease, so two
 beats in a row may fail (a store hiccup) before the claim runs out."""
 RETRY_BACKOFF_SECONDS = 30.0
-"""Wall seconds before a job whose last try failed is claimed again. rc11-sim-ctrl's
+"""Wall seconds before a job whose last try failed is claimed again (not after an
+expired lease: the runner died, the game did not fail). rc11-sim-ctrl's
 runner waits 15 min for a cluster to settle; on one machine half a minute is
 enough for a port or a process to clear."""
 GAME_TIMEOUT_SECONDS = 300.0

@@ -229,26 +229,49 @@ def test_heartbeat_extends_the_lease_for_the_current_token_only(store: JobStore)
     assert not store.heartbeat("nope", got.token, 60, now=T0 + 60)
 
 
-def test_an_expired_lease_is_reclaimed_as_a_failed_try(store: JobStore) -> None:
+def test_an_expired_lease_is_reclaimed_at_once_as_a_failed_try(store: JobStore) -> None:
     store.add_jobs([make_job("a")])
     first = claim(store, T0, "w1")
     assert first is not None
     assert claim(store, T0 + LEASE - 0.5, "w2") is None  # lease still runs
-    # at expiry the try is counted; the job waits out the backoff like any failure
-    assert claim(store, T0 + LEASE, "w2") is None
+    # At expiry the try is counted and the job is taken straight back: its runner
+    # died, and the retry backoff is for games that failed, not for dead runners.
+    second = claim(store, T0 + LEASE, "w2")
+    assert second is not None
+    assert (second.job.name, second.job.tries, second.job.claimed_by) == ("a", 2, "w2")
     job = stored(store, "a")
-    assert (job.status, job.tries, job.claim_token, job.claimed_by) == (
+    assert job.last_failure_at is None
+    assert job.failures == [Failure(1, expired("w1"), T0 + LEASE, "w1")]
+
+
+def test_an_expired_lease_settled_by_another_claim_leaves_the_job_claimable(
+    store: JobStore,
+) -> None:
+    store.add_jobs([make_job("a", "T"), make_job("u", "U")])
+    assert claimed_name(store, T0, "w1", tournament="T") == "a"
+    # A claim for another tournament settles the expiry (settling is global) ...
+    assert claimed_name(store, T0 + LEASE, "w2", tournament="U") == "u"
+    job = stored(store, "a")
+    assert (job.status, job.tries, job.claim_token, job.lease_expires) == (
         JobState.PENDING,
         1,
         "",
-        "",
+        None,
     )
-    assert job.lease_expires is None
-    assert job.last_failure_at == T0 + LEASE
-    assert job.failures == [Failure(1, expired("w1"), T0 + LEASE, "w1")]
-    second = claim(store, T0 + LEASE + BACKOFF, "w2")
+    # ... and the next claim takes it without waiting for the backoff.
+    assert claimed_name(store, T0 + LEASE + 0.1, "w3", tournament="T") == "a"
+
+
+def test_a_failed_try_after_an_expired_lease_still_waits_out_the_backoff(
+    store: JobStore,
+) -> None:
+    store.add_jobs([make_job("a")])
+    assert claim(store, T0, "w1") is not None
+    second = claim(store, T0 + LEASE, "w2")
     assert second is not None
-    assert (second.job.name, second.job.tries, second.job.claimed_by) == ("a", 2, "w2")
+    assert store.fail("a", second.token, "the game crashed", now=T0 + LEASE + 1) is JobState.PENDING
+    assert claim(store, T0 + LEASE + 2, "w3") is None
+    assert claimed_name(store, T0 + LEASE + 1 + BACKOFF, "w3") == "a"
 
 
 def test_an_old_token_is_rejected_after_a_reclaim(store: JobStore) -> None:

@@ -300,7 +300,8 @@ class MongoJobStore(JobStore):
 
     # ---- the queue -----------------------------------------------------------
     def _settle_expired(self, now: float) -> None:
-        """Count every running job whose lease ran out as a failed try."""
+        """Count every running job whose lease ran out as a failed try, claimable at
+        once: its runner died, and the retry backoff is for games that failed."""
         expired = list(
             self._jobs.find(
                 {"status": str(JobState.RUNNING), "lease_expires": {"$lte": now}},
@@ -329,7 +330,7 @@ class MongoJobStore(JobStore):
                     "status": str(JobState.RUNNING),
                     "claim_token": doc["claim_token"],
                 },
-                _failed_try_update(state, failure, worker, now),
+                _failed_try_update(state, failure, worker, now, backoff=False),
             )
             if settled.matched_count:
                 log.warning("%s: %s; now %s", doc["name"], failure.reason, state)
@@ -524,20 +525,21 @@ def _failed_try_state(doc: dict[str, Any], *, permanent: bool = False) -> JobSta
 
 
 def _failed_try_update(
-    state: JobState, failure: Failure, worker: str, now: float
+    state: JobState, failure: Failure, worker: str, now: float, *, backoff: bool = True
 ) -> dict[str, Any]:
-    """The update that records a failed try of a running job."""
-    return {
-        "$set": {
-            "status": str(state),
-            "last_failure_at": now,
-            "claim_token": "",
-            "claimed_by": worker if state is JobState.FAILED else "",
-            "lease_expires": None,
-            "updated_at": now,
-        },
-        "$push": {"failures": failure.to_doc()},
+    """The update that records a failed try of a running job; with `backoff` the job
+    waits out the retry backoff (`last_failure_at` = now), without (an expired
+    lease) it is claimable at once."""
+    fields: dict[str, Any] = {
+        "status": str(state),
+        "claim_token": "",
+        "claimed_by": worker if state is JobState.FAILED else "",
+        "lease_expires": None,
+        "updated_at": now,
     }
+    if backoff:
+        fields["last_failure_at"] = now
+    return {"$set": fields, "$push": {"failures": failure.to_doc()}}
 
 
 def _first_clause(text: str, limit: int = 200) -> str:

@@ -449,7 +449,8 @@ class SqliteJobStore(JobStore):
 
     # ---- the queue -----------------------------------------------------------
     def _settle_expired(self, conn: sqlite3.Connection, now: float) -> None:
-        """Count every running job whose lease ran out as a failed try."""
+        """Count every running job whose lease ran out as a failed try, claimable at
+        once: its runner died, and the retry backoff is for games that failed."""
         rows = conn.execute(
             "SELECT name, tries, max_tries, claimed_by, failures FROM jobs "
             "WHERE status = 'running' AND lease_expires <= ?",
@@ -463,7 +464,7 @@ class SqliteJobStore(JobStore):
                 at=now,
                 worker=worker,
             )
-            state = _record_failed_try(conn, row, row["name"], failure, now)
+            state = _record_failed_try(conn, row, row["name"], failure, now, backoff=False)
             log.warning("%s: %s; now %s", row["name"], failure.reason, state)
 
     def claim(
@@ -642,18 +643,23 @@ def _record_failed_try(
     now: float,
     *,
     permanent: bool = False,
+    backoff: bool = True,
 ) -> JobState:
     """Append `failure` and send the running job back to pending, or to failed
-    once its tries are used up (or at once when `permanent`). `row` holds the
-    job's tries, max_tries, claimed_by and failures. Returns the new state."""
+    once its tries are used up (or at once when `permanent`). With `backoff`
+    the job waits out the retry backoff (`last_failure_at` = now); without
+    (an expired lease) it is claimable at once. `row` holds the job's tries,
+    max_tries, claimed_by and failures. Returns the new state."""
     retry = row["tries"] < row["max_tries"] and not permanent
     state = JobState.PENDING if retry else JobState.FAILED
     conn.execute(
-        "UPDATE jobs SET status = ?, failures = ?, last_failure_at = ?, claim_token = '', "
+        "UPDATE jobs SET status = ?, failures = ?, "
+        "last_failure_at = CASE WHEN ? THEN ? ELSE last_failure_at END, claim_token = '', "
         "claimed_by = ?, lease_expires = NULL, updated_at = ? WHERE name = ?",
         (
             str(state),
             _dumps([*json.loads(row["failures"]), failure.to_doc()]),
+            backoff,
             now,
             row["claimed_by"] if state is JobState.FAILED else "",
             now,
