@@ -2,14 +2,18 @@
 and the closing summary is the store's view, whatever the runner believed.
 
 The SQLite store checks its file's identity (the runner's reaction, end to
-end, is in test_run_sim_jobs.py). The summary tests run the controller in
-process on the local backend with a store wrapper whose writes fail as a
-full disk or a lost reply would, and compare the summary with the store.
+end, is in test_run_sim_jobs.py); the MongoDB store the identity document it
+keeps in its database (mongomock here, the runner's reaction in process). The
+summary tests run the controller in process on the local backend with a store
+wrapper whose writes fail as a full disk or a lost reply would, and compare
+the summary with the store.
 """
 
 from __future__ import annotations
 
 import shutil
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -165,3 +169,86 @@ def test_the_summary_is_what_the_store_says_even_when_its_writes_fail(
     assert [outcome.result for outcome in summary.outcomes] != [Result.COMPLETED]
     assert summary.exit_code == (0 if state is JobState.COMPLETED else 1)
     store.close()
+
+
+# ---- the MongoDB store's identity ----------------------------------------------------
+def _mongo(client: Any, database: str = "sim_ctrl") -> JobStore:
+    from sim_ctrl.store.mongo import MongoJobStore
+
+    return MongoJobStore(client, database, url="mongomock://")
+
+
+def test_a_dropped_mongodb_database_makes_every_write_an_error() -> None:
+    mongomock = pytest.importorskip("mongomock")
+    client = mongomock.MongoClient()
+    store = _mongo(client)
+    job = create_sim_job(store, TemplateRenderer(default_templates_dir()), "T", "greedy", "idle")
+    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    assert claim is not None
+    client.drop_database("sim_ctrl")
+    with pytest.raises(StoreGoneError, match="MongoDB store mongomock:// was dropped"):
+        store.heartbeat(job.name, claim.token, 5)
+    with pytest.raises(StoreGoneError):
+        store.complete(job.name, claim.token, {"points": 1})
+    with pytest.raises(StoreGoneError):
+        store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    # Nothing was written back: the writes did not recreate the database.
+    assert "sim_ctrl" not in client.list_database_names()
+
+
+def test_a_mongodb_database_created_again_is_an_error_and_the_new_one_is_not_touched() -> None:
+    mongomock = pytest.importorskip("mongomock")
+    client = mongomock.MongoClient()
+    renderer = TemplateRenderer(default_templates_dir())
+    store = _mongo(client)
+    create_sim_job(store, renderer, "T", "greedy", "idle")
+    client.drop_database("sim_ctrl")
+    new = _mongo(client)
+    job = create_sim_job(new, renderer, "T", "greedy", "idle")
+    with pytest.raises(StoreGoneError, match="dropped and created again"):
+        store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    untouched = new.get(job.name)
+    assert untouched is not None and untouched.status is JobState.PENDING
+    assert new.claim("w", lease_seconds=5, retry_backoff_seconds=0) is not None
+
+
+def test_run_sim_jobs_stops_with_an_error_when_its_mongodb_is_dropped_mid_game(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    mongomock = pytest.importorskip("mongomock")
+    client = mongomock.MongoClient()
+    # A realtime game lasts long enough to drop the database while it runs.
+    templates = templates_with(tmp_path, "--time-mode", "realtime")
+    store = _mongo(client)
+    jobs = [
+        create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=seed)
+        for seed in (1, 2)
+    ]
+    monkeypatch.setattr(controller, "open_store", lambda url, **kwargs: _mongo(client))
+    options = RunOptions(
+        parallel=1,
+        lease_seconds=30,
+        heartbeat_seconds=0.2,
+        retry_backoff_seconds=0,
+        game_timeout=WAIT,
+        worker="dropped",
+    )
+
+    def drop_when_running() -> None:
+        deadline = time.monotonic() + WAIT
+        while time.monotonic() < deadline:
+            if client["sim_ctrl"]["jobs"].find_one({"status": "running"}):
+                client.drop_database("sim_ctrl")
+                return
+            time.sleep(0.05)
+
+    dropper = threading.Thread(target=drop_when_running, daemon=True)
+    dropper.start()
+    summary = controller.run_sim_jobs(
+        "mongomock://", TemplateRenderer(templates), lambda: LocalBackend(), options
+    )
+    dropper.join(WAIT)
+    assert summary.exit_code == 1
+    assert summary.completed == 0
+    assert any("was dropped" in error for error in summary.errors), summary.errors
+    assert [o.result for o in summary.outcomes] != [Result.COMPLETED] * len(jobs)

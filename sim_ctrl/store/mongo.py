@@ -8,8 +8,17 @@ module that imports pymongo or mongomock (DESIGN: one module per heavy client).
 Collections: `jobs` (one document per job, `Job.to_doc()`, unique on name),
 `reports` (one per completed job, unique on name, tagged with the claim
 token that completed it, with the report's small `summary` beside it, which
-print-results reads without the report) and `counters` (the last job
-number per tournament).
+print-results reads without the report), `counters` (the last job
+number per tournament) and `store` (one document: the store's identity, a
+random id drawn when the database was first used).
+
+A database dropped while a runner uses it (by hand, or a MongoDB whose
+volume was lost and started empty) would be recreated silently by the next
+write, and the runner would report "0 completed" and exit 0. So every write
+first reads the identity document (by `_id`: one indexed lookup) and raises
+`StoreGoneError` when it is missing or another one. The runner then stops,
+as with a deleted SQLite file. (Dropping only the `jobs` collection is not
+noticed: a job asked for by name that is not there is a normal answer.)
 Every queue step is a single-document atomic operation; a claim is one
 `find_one_and_update` (after settling expired leases one job at a time, each
 guarded by its token). Queries stay plain and anything summarised is
@@ -44,7 +53,7 @@ import pymongo
 import pymongo.errors
 from pymongo import ReturnDocument
 
-from sim_ctrl.errors import BadStoreUrlError, StoreError
+from sim_ctrl.errors import BadStoreUrlError, StoreError, StoreGoneError
 from sim_ctrl.store.base import DuplicateJobError, JobStore
 from sim_ctrl.store.records import (
     REQUEUEABLE_STATES,
@@ -67,6 +76,8 @@ DEFAULT_DATABASE = "sim_ctrl"
 """The database when the URL names none (mongodb://host:27017)."""
 
 _NO_ID = {"_id": False}
+IDENTITY = "identity"
+"""`_id` of the store's identity document in the `store` collection."""
 
 
 def _json(value: Any) -> Any:
@@ -98,7 +109,9 @@ class MongoJobStore(JobStore):
         self._jobs = db["jobs"]
         self._reports = db["reports"]
         self._counters = db["counters"]
+        self._meta = db["store"]
         with self._errors("open"):
+            self._identity = self._own_identity()
             self._jobs.create_index("name", unique=True)
             self._jobs.create_index([("status", 1), ("name", 1)])
             self._jobs.create_index([("tournament", 1), ("status", 1), ("name", 1)])
@@ -157,6 +170,39 @@ class MongoJobStore(JobStore):
         except pymongo.errors.PyMongoError as error:
             raise StoreError(f"cannot {what} MongoDB store {self.where}: {error}") from error
 
+    def _own_identity(self) -> str:
+        """The store's identity id, drawn now if the database has none yet."""
+        drawn = {"id": uuid.uuid4().hex, "created_at": time.time()}
+        try:
+            doc = self._meta.find_one_and_update(
+                {"_id": IDENTITY},
+                {"$setOnInsert": drawn},
+                upsert=True,
+                return_document=ReturnDocument.AFTER,
+            )
+        except pymongo.errors.DuplicateKeyError:  # another process drew it meanwhile
+            doc = self._meta.find_one({"_id": IDENTITY})
+        return str(doc["id"])
+
+    def _check_store(self) -> None:
+        """Raise `StoreGoneError` if the database is no longer the one this store opened."""
+        doc = self._meta.find_one({"_id": IDENTITY})
+        if doc is not None and doc.get("id") == self._identity:
+            return
+        what = "dropped" if doc is None else "dropped and created again"
+        raise StoreGoneError(
+            f"MongoDB store {self.where} was {what} while this process used it: what it "
+            "writes now is lost. Stop every runner, restore the database (or recreate "
+            "the tournament) and run again"
+        )
+
+    @contextmanager
+    def _writing(self, what: str) -> Iterator[None]:
+        """`_errors`, after checking that the store is still the one opened."""
+        with self._errors(what):
+            self._check_store()
+            yield
+
     def close(self) -> None:
         self._client.close()
 
@@ -168,7 +214,7 @@ class MongoJobStore(JobStore):
     def reserve_numbers(self, tournament: str, count: int) -> int:
         if count < 1:
             raise ValueError(f"reserve at least one number, not {count}")
-        with self._errors("reserve job numbers in"):
+        with self._writing("reserve job numbers in"):
             doc = self._counters.find_one_and_update(
                 {"_id": tournament},
                 {"$inc": {"last": count}},
@@ -191,7 +237,7 @@ class MongoJobStore(JobStore):
         twice = sorted(name for name, seen in Counter(names).items() if seen > 1)
         if twice:
             raise DuplicateJobError.of(twice)
-        with self._errors("add jobs to"):
+        with self._writing("add jobs to"):
             taken = [d["name"] for d in self._jobs.find({"name": {"$in": names}}, {"name": True})]
             if taken:
                 raise DuplicateJobError.of(sorted(taken))
@@ -355,7 +401,7 @@ class MongoJobStore(JobStore):
                 {"last_failure_at": {"$lte": now - retry_backoff_seconds}},
             ]
         token = uuid.uuid4().hex
-        with self._errors("claim a job in"):
+        with self._writing("claim a job in"):
             self._settle_expired(now)
             doc = self._jobs.find_one_and_update(
                 query,
@@ -382,7 +428,7 @@ class MongoJobStore(JobStore):
         now = time.time() if now is None else now
         if not token:
             return False
-        with self._errors("extend a lease in"):
+        with self._writing("extend a lease in"):
             result = self._jobs.update_one(
                 {"name": name, "claim_token": token, "status": str(JobState.RUNNING)},
                 {"$set": {"lease_expires": now + lease_seconds, "updated_at": now}},
@@ -396,7 +442,7 @@ class MongoJobStore(JobStore):
         stored = _json(report)
         if not token:
             return False
-        with self._errors("complete a job in"):
+        with self._writing("complete a job in"):
             job = self._jobs.find_one_and_update(
                 {"name": name, "claim_token": token, "status": str(JobState.RUNNING)},
                 {
@@ -449,7 +495,7 @@ class MongoJobStore(JobStore):
         if not token:
             return None
         guard = {"name": name, "claim_token": token, "status": str(JobState.RUNNING)}
-        with self._errors("record a failure in"):
+        with self._writing("record a failure in"):
             doc = self._jobs.find_one(guard, {"tries": True, "max_tries": True, "claimed_by": True})
             if doc is None:
                 return None
@@ -471,14 +517,14 @@ class MongoJobStore(JobStore):
             query["tournament"] = tournament
         if names is not None:
             query["name"] = {"$in": list(names)}
-        with self._errors("cancel jobs in"):
+        with self._writing("cancel jobs in"):
             result = self._jobs.update_many(
                 query, {"$set": {"status": str(JobState.CANCELLED), "updated_at": time.time()}}
             )
         return int(result.modified_count)
 
     def update_params(self, name: str, params: JobParams) -> bool:
-        with self._errors("update a job in"):
+        with self._writing("update a job in"):
             result = self._jobs.update_one(
                 {"name": name, "status": str(JobState.PENDING)},
                 {"$set": {"params": _json(params.to_doc()), "updated_at": time.time()}},
@@ -488,7 +534,7 @@ class MongoJobStore(JobStore):
     def requeue(self, name: str, reason: str, now: float | None = None) -> bool:
         now = time.time() if now is None else now
         note = Failure(attempt=0, reason=f"requeued: {reason}", at=now)
-        with self._errors("requeue a job in"):
+        with self._writing("requeue a job in"):
             before = self._jobs.find_one_and_update(
                 {
                     "name": name,
