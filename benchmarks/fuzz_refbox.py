@@ -8,9 +8,13 @@ against this script as CYAN. CYAN says hello, then at every step sends its
 share of the messages before it syncs: undecodable bytes, numbers of 5000
 digits, nesting 970 and 30,000 deep, NaN and array ids, over-long lines,
 every method with random parameters, skills and prepares aimed at MAGENTA's
-machines and robots, and its own skills with 400-digit numbers. The refbox's
-rate limits are raised for the run so that the handlers, not the token
-buckets, see the messages. A second game with the same seed and an idle CYAN
+machines and robots, and its own skills with 400-digit numbers. Before the
+game it opens `--held` (8) more CYAN connections at once (beyond the team's
+limit of 6 open connections the hellos are refused) and closes them; during
+the game a second thread reconnects `--reconnects` (2,000) times (connect,
+hello, close), which must not grow the refbox. The refbox's rate limits are
+raised for the run so that the handlers, not the token buckets, see the
+messages. A second game with the same seed and an idle CYAN
 gives MAGENTA's points without the fuzzing. Prints the messages sent, whether
 the refbox lived to write its report, whether MAGENTA's points are unchanged,
 the refbox's resident memory before and after, and the report's size.
@@ -32,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 BIN = Path(sys.executable).parent
+CYAN = {"team": "A", "color": "CYAN", "key": "ka"}
 ROBOTS = ["C-R1", "C-R2", "C-R3", "M-R1", "M-R2", "M-R3"]
 MACHINES = [f"{p}-{m}" for p in "CM" for m in ("BS", "DS", "RS1", "RS2", "CS1", "CS2")]
 METHODS = [
@@ -210,6 +215,44 @@ class Fuzzer:
             self.sent += batch
 
 
+def say_hello(port: int) -> tuple[socket.socket, dict[str, Any]]:
+    """A CYAN connection that said hello, and the hello's answer."""
+    sock = socket.create_connection(("127.0.0.1", port), timeout=30)
+    hello = {"jsonrpc": "2.0", "id": "h", "method": "hello", "params": CYAN}
+    sock.sendall(json.dumps(hello).encode() + b"\n")
+    with sock.makefile("rb") as lines:
+        for line in lines:
+            answer: dict[str, Any] = json.loads(line)
+            if answer.get("id") == "h":
+                return sock, answer
+    return sock, {}
+
+
+class Reconnector:
+    """Connect, hello, close, as often as asked while the game runs."""
+
+    def __init__(self, port: int, cycles: int):
+        self.port = port
+        self.cycles = cycles
+        self.accepted = 0
+        self.refused: dict[int, int] = {}
+
+    def run(self) -> None:
+        for _ in range(self.cycles):
+            try:
+                sock, answer = say_hello(self.port)
+            except OSError:
+                return  # the game is over
+            sock.close()
+            if "result" in answer:
+                self.accepted += 1
+            elif isinstance(answer.get("error"), dict):
+                code = answer["error"]["code"]
+                self.refused[code] = self.refused.get(code, 0) + 1
+            else:
+                return
+
+
 def refbox_command(port: int, seed: int, rate: bool) -> list[str]:
     command = [str(BIN / "rcll-refbox"), "--team-cyan", "A", "--key-cyan", "ka"]
     command += ["--team-magenta", "B", "--key-magenta", "kb", "--seed", str(seed)]
@@ -259,6 +302,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--messages", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--held", type=int, default=8)
+    parser.add_argument("--reconnects", type=int, default=2000)
     args = parser.parse_args()
 
     clean = baseline(args.seed)
@@ -281,6 +326,11 @@ def main() -> None:
                 raise
             time.sleep(0.1)
     fuzzer.hello()
+    held = [say_hello(port) for _ in range(args.held)]
+    held_ok = sum(1 for _, answer in held if "result" in answer)
+    held_refused = [answer["error"]["code"] for _, answer in held if "error" in answer]
+    for sock, _ in held:
+        sock.close()
     time.sleep(0.3)
     rss_before = rss_mib(refbox.pid)
     # Spread the messages over the first of the game's steps (a greedy game has over 1,000).
@@ -293,6 +343,9 @@ def main() -> None:
     rss_after = rss_before
     player = threading.Thread(target=fuzzer.play, daemon=True)
     player.start()
+    reconnector = Reconnector(port, args.reconnects)
+    cycler = threading.Thread(target=reconnector.run, daemon=True)
+    cycler.start()
     while refbox.poll() is None:
         rss_after = rss_mib(refbox.pid)
         if rss_after == rss_after:  # not NaN
@@ -301,6 +354,7 @@ def main() -> None:
     wall = time.monotonic() - started
     magenta.wait(30)
     reader.join(10)
+    cycler.join(10)
     text = report_file.read_text() if report_file.exists() else ""
     alive = refbox.returncode == 0 and bool(text)
     report: dict[str, Any] = json.loads(text) if alive else {}
@@ -312,6 +366,13 @@ def main() -> None:
     if alive:
         cyan = report["agents"]["CYAN"]
         print(f"CYAN status {cyan['status']}, rejected: {cyan.get('rejected')}")
+        print(f"CYAN events kept / dropped (cap): {cyan.get('team_events')}")
+        print(
+            f"held connections: {held_ok} of {args.held} accepted (the fuzzer's own is one "
+            f"more), refused with {held_refused}; reconnects during the game: "
+            f"{reconnector.accepted} accepted, refused {reconnector.refused}; "
+            f"CYAN connections in the report: {cyan.get('clients')}"
+        )
         print(
             f"MAGENTA points: {sum(p for _, p, _ in magenta_points(clean))} against idle, "
             f"{sum(p for _, p, _ in magenta_points(report))} against the fuzzer: "
