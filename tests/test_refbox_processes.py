@@ -149,15 +149,14 @@ def test_the_refbox_on_a_port_in_use_exits_1() -> None:
 
 
 def test_a_pddl_agent_process_plays_the_same_game_whatever_its_hash_seed(tmp_path: Path) -> None:
-    # Seed 971477687 with a short game: pyperplan breaks ties by string hash order,
-    # and before rcll-agent pinned PYTHONHASHSEED magenta scored 40 with hash
-    # seed 0 and 42 with hash seed 2.
-    points = []
+    # pyperplan's own FF heuristic breaks ties in string hash order (with it this
+    # game's plans differ between hash seeds 0 and 2, see test_pddl_determinism.py);
+    # the agent's OrderedFF does not, and rcll-agent no longer pins the hash seed.
+    reports = []
     for hash_seed in ("0", "2"):
         port = str(free_port())
         refbox = [REFBOX, "--team-cyan", "A", "--key-cyan", "ka", "--team-magenta", "B"]
-        refbox += ["--key-magenta", "kb", "--seed", "971477687", "--port", port]
-        refbox += ["--rule", "production_time=300", "--rule", "overtime=0"]
+        refbox += ["--key-magenta", "kb", "--seed", "0", "--port", port]
         refbox += ["--start-timeout", "20", "--step-timeout", "10"]
         agent = ["--port", port, "--connect-timeout", "20"]
         env = {**os.environ, "PYTHONHASHSEED": hash_seed}
@@ -171,5 +170,11 @@ def test_a_pddl_agent_process_plays_the_same_game_whatever_its_hash_seed(tmp_pat
             _, magenta_err = magenta.communicate(timeout=QUICK_TIMEOUT)
         assert box.returncode == 0, box_err
         assert magenta.returncode == 0, magenta_err
-        points.append(json.loads(box_out.strip().splitlines()[-1])["total-points"])
-    assert points[0] == points[1]
+        report = json.loads(box_out.strip().splitlines()[-1])
+        for key in ("start-time", "end-time"):
+            report.pop(key)
+        for record in report["agents"].values():
+            record.pop("wait_budget", None)  # wall time spent waiting for the agent
+        reports.append(report)
+    assert reports[0]["total-points"][1] > 0
+    assert reports[0] == reports[1]

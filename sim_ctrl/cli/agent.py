@@ -8,8 +8,6 @@ refused (wrong team, colour or key).
 
 from __future__ import annotations
 
-import os
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -27,24 +25,6 @@ EXIT_REFUSED = 3
 
 
 ROBOTS = [f"{c}-R{n}" for c in "CM" for n in (1, 2, 3)]
-
-HASH_SEED = "0"
-"""The PYTHONHASHSEED an agent in `HASH_SEEDED_AGENTS` always plays with."""
-HASH_SEEDED_AGENTS = frozenset({"pddl"})
-"""Agents whose choices follow the interpreter's string hash seed.
-
-The pddl agent plans with pyperplan, whose relaxation heuristic (hFF)
-iterates sets and frozensets of fact strings: ties between equally good facts
-and operators are broken by hash order, so two processes with
-different (random) hash seeds can pick different plans and score differently
-from the same game seed. The hash seed cannot change once Python runs, so
-`rcll-agent` re-executes itself once with PYTHONHASHSEED=0 for these agents
-(`_pin_hash_seed`). In one process (`sim-ctrl play`) every game already sees
-the same hash seed, so games there are repeatable within that process.
-"""
-
-_may_reexec = False
-"""True only when `main` (the console script) runs, never under a test's CliRunner."""
 
 
 @documented(
@@ -130,8 +110,6 @@ def agent(
     ] = 30.0,
 ) -> None:
     """Play one game with a reference agent against a refbox over TCP."""
-    if _may_reexec and name in HASH_SEEDED_AGENTS:
-        _pin_hash_seed()
     watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
     team, color = _team_and_color(team_cyan, team_magenta, team, color)
     if key_file is not None:
@@ -177,18 +155,6 @@ def agent(
     )
 
 
-def _pin_hash_seed() -> None:
-    """Re-execute this process with PYTHONHASHSEED=`HASH_SEED` unless it already has it.
-
-    Loop-free: the re-executed process finds the variable set and goes on.
-    """
-    if os.environ.get("PYTHONHASHSEED") == HASH_SEED:
-        return
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os.execve(sys.executable, sys.orig_argv, {**os.environ, "PYTHONHASHSEED": HASH_SEED})
-
-
 def _team_and_color(
     team_cyan: str | None, team_magenta: str | None, team: str | None, color: str | None
 ) -> tuple[str, str]:
@@ -216,6 +182,4 @@ agent_app = command_app(agent, "rcll-agent")
 
 def main() -> None:
     """Console script `rcll-agent`."""
-    global _may_reexec
-    _may_reexec = True
     run(agent_app, "rcll-agent")

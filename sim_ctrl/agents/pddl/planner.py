@@ -23,6 +23,8 @@ from pyperplan.heuristics.lm_cut import LmCutHeuristic
 from pyperplan.heuristics.relaxation import hAddHeuristic, hFFHeuristic, hMaxHeuristic
 from pyperplan.pddl.parser import Parser
 
+from sim_ctrl.agents.pddl.heuristic import OrderedFF
+
 log = logging.getLogger(__name__)
 
 PACKAGED_DOMAIN = "domain.pddl"
@@ -37,12 +39,18 @@ SEARCHES: dict[str, Callable[..., Any]] = {
 """pyperplan searches the agent may use, by pyperplan's command-line names."""
 
 HEURISTICS: dict[str, Callable[..., Any]] = {
-    "hff": hFFHeuristic,
+    "hff": OrderedFF,
+    "hff-pyperplan": hFFHeuristic,
     "hadd": hAddHeuristic,
     "hmax": hMaxHeuristic,
     "lmcut": LmCutHeuristic,
 }
-"""pyperplan heuristics by their command-line names."""
+"""Heuristics by pyperplan's command-line names.
+
+"hff" is `OrderedFF`, pyperplan's FF with hash-seed-free tie-breaking (the
+agent's plans, and so its games, are the same in every process);
+"hff-pyperplan" is pyperplan's own, whose ties follow the string hash seed.
+"""
 
 
 class PlanningError(Exception):
