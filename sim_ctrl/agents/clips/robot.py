@@ -3,8 +3,9 @@
 `ClipsRobot` drives exactly one robot (the refbox's `robot` role). It keeps
 the protocol's `World`, mirrors it into CLIPS facts (world.clp), runs the
 rules (tasks.clp, recovery.clp) whenever the robot needs a decision, and
-executes what the rules ask for (`execute`, `enter`, `dispose`, `clear`
-facts) as sequences of skills and prepares with the SDK's task runtime
+executes what the rules ask for (`execute`, `enter`, `dispose`, `clear`,
+`flush` and the stocking chores `stock` and `fill` facts) as sequences of
+skills and prepares with the SDK's task runtime
 (`sim_ctrl.protocol.tasks`), answering each with a `step-result` fact.
 
 Teammates run their own `ClipsRobot` (in their own robot pods) and
@@ -21,6 +22,7 @@ over the wire.
 from __future__ import annotations
 
 import logging
+from collections.abc import Generator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +53,10 @@ SHELF_SPOTS = ("LEFT", "MIDDLE", "RIGHT")
 GRAB_TRIES = 3
 """Grabs of a piece before a step fails (a grab misses by chance)."""
 FREE_STATES = frozenset({"IDLE", "WAIT-IDLE"})
+CHORE_CLAIM_TIMEOUT = 10.0
+"""Game seconds a chore's claim may take to be decided (one step, normally)."""
+CHORE_AVOID = 30.0
+"""Game seconds a machine is left alone after a chore there failed."""
 START_MARGIN = 40.0
 """Game seconds a product is started earlier than its estimate says (waits, contention)."""
 
@@ -121,6 +127,7 @@ class ClipsRobot(TaskAgent):
         self._machine_facts: dict[str, Any] = {}
         self._order_facts: list[Any] = []
         self._claim_facts: list[Any] = []
+        self._stock_facts: list[Any] = []
         self._seen: dict[str, Any] = {}
         self._pending_claims: dict[str, int] = {}
         self._step_no = 0
@@ -153,7 +160,11 @@ class ClipsRobot(TaskAgent):
         self._facts["game"] = template("game").assert_fact(time=0.0, end=self.game_end)
         self._facts["me"] = template("me").assert_fact(name=self.robot, number=self.number)
         template("settings").assert_fact(
-            **{"max-slide": self.max_slide, "start-margin": START_MARGIN}
+            **{
+                "max-slide": self.max_slide,
+                "start-margin": START_MARGIN,
+                "ds-time": self.timing.ds,
+            }
         )
         caps = {
             config.get("cs1_cap_color", "CAP_GREY"): f"{self.prefix}-CS1",
@@ -243,7 +254,6 @@ class ClipsRobot(TaskAgent):
         assert world is not None
         env = self.env
         end = self.game_end + (self.overtime if world.overtime else 0.0)
-        self._facts["game"].modify_slots(time=float(world.time), end=end)
         info = world.robots.get(self.robot)
         holding = bool(info and info.holding)
         in_field = bool(info and info.in_field)
@@ -287,6 +297,7 @@ class ClipsRobot(TaskAgent):
             self._order_facts = []
             for order in world.orders.values():
                 register = min(order.delivery_period_end, end)
+                estimate, cap_part = self._estimate(order.ring_colors)
                 self._order_facts.append(
                     template("order").assert_fact(
                         id=order.id,
@@ -298,13 +309,27 @@ class ClipsRobot(TaskAgent):
                         end=order.delivery_period_end,
                         gate=order.delivery_gate,
                         points=order_points(order, register, world.ring_requirements),
-                        estimate=self._estimate(order.ring_colors),
+                        estimate=estimate,
+                        **{"cap-part": cap_part},
                     )
                 )
                 for unit in range(order.delivered(world.color) + 1, order.quantity_requested + 1):
                     self._order_facts.append(
                         template("order-unit").assert_fact(order=order.id, unit=unit)
                     )
+        stocked = (
+            tuple(sorted(self.board.slide.items())),
+            tuple(sorted(cs for cs, buffered in self.board.caps.items() if buffered)),
+        )
+        if stocked != self._seen.get("#stock"):
+            self._seen["#stock"] = stocked
+            for fact in self._stock_facts:
+                fact.retract()
+            slides, caps = stocked
+            self._stock_facts = [
+                template("slide").assert_fact(station=rs, bases=bases) for rs, bases in slides
+            ]
+            self._stock_facts += [template("cap-buffered").assert_fact(station=cs) for cs in caps]
         if self.board.version != self._seen.get("#board"):
             self._seen["#board"] = self.board.version
             for fact in self._claim_facts:
@@ -316,14 +341,22 @@ class ClipsRobot(TaskAgent):
                     self._claim_facts.append(
                         template("claim").assert_fact(resource=resource, robot=holder)
                     )
+        # Last: the rules' tests that call functions on other facts (claims, stocked
+        # caps) are evaluated again when the game fact changes, with all of them current.
+        self._facts["game"].modify_slots(time=float(world.time), end=end)
 
-    def _estimate(self, rings: tuple[str, ...]) -> float:
-        """Game seconds from taking an order to its product in the DS (rough)."""
+    def _estimate(self, rings: tuple[str, ...]) -> tuple[float, float]:
+        """Game seconds from taking an order to its product in the DS (rough), and
+        the part of them that buffering the cap takes (saved when a cap is stocked).
+
+        Calibrated on whole games: a C0 takes ~165 s with the cap to buffer, ~95 s
+        with a cap stocked at its cap station.
+        """
         t = self.timing
         leg = 8.0 * t.seconds_per_metre  # a typical drive
         handle = t.handle + 5.0
         base = leg + t.bs + t.transfer + handle
-        cap = 3 * (leg + handle) + t.cs + t.transfer
+        cap = 2 * (leg + handle) + t.cs + t.transfer
         per_ring = 2 * (leg + handle) + t.rs + t.transfer
         feed = leg * 2 + t.bs + 2 * handle
         assert self.world is not None
@@ -332,7 +365,8 @@ class ClipsRobot(TaskAgent):
         total += per_ring * len(rings) + feed * bases
         if rings:
             total -= cap * 0.5  # the cap is buffered while the last ring is mounted
-        return total
+            return total, cap * 0.5
+        return total, cap
 
     def _run_rules(self) -> None:
         self._sync_facts()
@@ -393,6 +427,10 @@ class ClipsRobot(TaskAgent):
             machine = str(fact["machine"]) or f"{self.prefix}-DS"
             if self._state(machine) == "PREPARED":
                 self.left_prepared = machine
+        if fact is not None and fact.template.name in ("stock", "fill"):
+            self.env.find_template("avoid").assert_fact(
+                machine=str(fact["machine"]), until=self.now + CHORE_AVOID
+            )
         self._finish(False, reason)
 
     def _finish(self, ok: bool, reason: str = "") -> None:
@@ -430,6 +468,10 @@ class ClipsRobot(TaskAgent):
             yield from self._clear(str(fact["machine"]))
         elif name == "flush":
             yield from self._flush(str(fact["machine"]))
+        elif name == "stock":
+            yield from self._stock(str(fact["machine"]))
+        elif name == "fill":
+            yield from self._fill(str(fact["machine"]))
         else:
             action = str(fact["action"])
             machine = str(fact["machine"])
@@ -475,6 +517,27 @@ class ClipsRobot(TaskAgent):
                 lambda w: self._holds(machine), timeout=LOCK_TIMEOUT, what=f"the {machine} lock"
             )
 
+    def _try_lock(self, resource: str) -> Generator[Any, Any, bool]:
+        """Claim `resource` once, without waiting in line: whether the claim won.
+
+        For chores (stock, fill): when a teammate holds or wins the resource, the
+        chore is not worth waiting for.
+        """
+        if self._holds(resource):
+            return True
+        if self.board.claims.get(resource):
+            return False
+        self._claim(resource)
+        yield WaitUntil(
+            lambda w: self._pending_claims.get(resource, self._step_no) < self._step_no,
+            timeout=CHORE_CLAIM_TIMEOUT,
+            what=f"the {resource} claim",
+        )
+        if self.board.holder(resource) == self.number:
+            return True
+        self._release(resource)
+        return False
+
     def _grab(self, skill: str) -> Task:
         for attempt in range(GRAB_TRIES):
             try:
@@ -495,10 +558,24 @@ class ClipsRobot(TaskAgent):
         if self._state(machine) == "BROKEN":
             raise ActionFailed(f"{machine} broke with our piece")
 
+    def _holding(self) -> bool:
+        assert self.world is not None
+        info = self.world.robots.get(self.robot)
+        return bool(info and info.holding)
+
     def _fetch_base(self, color: str) -> Task:
         bs = f"{self.prefix}-BS"
+        if self._holding():
+            # A grab would fail with the BS's new base left at its output, where it
+            # blocks every later prepare of the BS.
+            raise ActionFailed(f"{self.robot} holds a piece already")
         yield from self._lock(bs)
         try:
+            if self._state(bs) == "READY-AT-OUTPUT":
+                # A base nobody took (a grab that failed): clear it, or the BS stays blocked.
+                yield self._goto(f"{bs}-O")
+                yield from self._grab(f'get_product_from{{place="{bs}", side="output"}}')
+                yield from self._dispose()
             yield self._goto(f"{bs}-O")
             yield Prepare(
                 bs,
@@ -579,6 +656,8 @@ class ClipsRobot(TaskAgent):
     # ---- the steps of a product (tasks.clp) ---------------------------------------------
     def _do_feed(self, rs: str, _param: Any, need: int) -> Task:
         """Bring bases onto the slide until `need` of them are ours, then reserve them."""
+        if self._holding() and self.board.slide.get(rs, 0) < self.max_slide:
+            yield from self._put_on_slide(rs)  # the base of a feed that was interrupted
         for _ in range(need + 1):
             if self.board.available(rs) >= need:
                 break
@@ -594,7 +673,37 @@ class ClipsRobot(TaskAgent):
         """Buffer a cap at `cs` from a shelf carrier; the CS stays ours until the mount."""
         yield from self._lock(cs)
         if self.board.caps.get(cs):
-            return  # a cap is buffered already (a teammate's abandoned one)
+            return  # a cap is buffered already (stocked, or a teammate's abandoned one)
+        yield from self._retrieve_cap(cs)
+        yield from self._dispose()
+
+    def _stock(self, cs: str) -> Task:
+        """Buffer a cap at `cs` for the next product there; the CS is free again after."""
+        if not (yield from self._try_lock(cs)):
+            return
+        try:
+            if self.board.caps.get(cs) or self._state(cs) not in FREE_STATES:
+                return
+            yield from self._retrieve_cap(cs)
+        finally:
+            self._release(cs)
+        yield from self._dispose()
+
+    def _fill(self, rs: str) -> Task:
+        """One base onto the slide of `rs` (one teammate fills a slide at a time)."""
+        key = f"{rs}-fill"
+        if not (yield from self._try_lock(key)):
+            return
+        try:
+            if self.board.slide.get(rs, 0) >= self.max_slide:
+                return
+            yield from self._fetch_base("BASE_RED")
+            yield from self._put_on_slide(rs)
+        finally:
+            self._release(key)
+
+    def _retrieve_cap(self, cs: str) -> Task:
+        """Take a carrier from the shelf of `cs`, retrieve its cap, hold the carrier after."""
         spots = list(SHELF_SPOTS)
         while True:
             spot = spots[0]
@@ -610,7 +719,6 @@ class ClipsRobot(TaskAgent):
         yield from self._wait_output(cs)
         self._set_cap(cs, True)
         yield from self._grab(f'get_product_from{{place="{cs}", side="output"}}')
-        yield from self._dispose()
 
     def _do_get_base(self, _machine: str, color: Any, _count: int) -> Task:
         yield from self._fetch_base(str(color))

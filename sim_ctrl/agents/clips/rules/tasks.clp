@@ -63,6 +63,12 @@
 ;;; To the glue: drive into the field.
 (deftemplate enter)
 
+;;; To the glue: buffer a cap at a cap station for whichever product needs it next.
+(deftemplate stock (slot machine (type STRING)))
+;;; To the glue: bring one base onto a ring station's slide (+2 points, and a ring
+;;; that costs bases is paid from it later).
+(deftemplate fill (slot machine (type STRING)))
+
 ;;; An order unit we abandoned: not chosen again until then.
 (deftemplate cooldown (slot resource (type STRING)) (slot until (type NUMBER)))
 
@@ -100,6 +106,19 @@
   (foreach ?color ?rings
     (if (or (eq (ring-station-for ?color) "") (< (bases-for ?color) 0)) then (return FALSE)))
   (return TRUE))
+
+;;; Seconds from taking an order to its product in the DS: a C0 whose cap station
+;;; has a cap stocked skips buffering one.
+(deffunction expected (?estimate ?cap-part ?cap $?rings)
+  (if (and (= (length$ ?rings) 0)
+           (any-factp ((?b cap-buffered)) (eq ?b:station (cap-station-for ?cap))))
+   then (return (- ?estimate ?cap-part)))
+  (return ?estimate))
+
+(deffunction held-by-teammate (?resource)
+  (do-for-fact ((?me me)) TRUE
+    (return (any-factp ((?c claim)) (and (eq ?c:resource ?resource) (neq ?c:robot ?me:number)))))
+  (return FALSE))
 
 (deffunction usable (?machine ?now)
   (if (any-factp ((?a avoid)) (and (eq ?a:machine ?machine) (> ?a:until ?now)))
@@ -140,24 +159,67 @@
   =>
   (assert (dispose)))
 
+;;; ---- stocking, when no order can be started ---------------------------------
+;;; A robot with nothing to start supplies what products need: a cap buffered
+;;; at a cap station nobody uses (the next product there skips its buffer-cap
+;;; step), then bases onto slides with room. The choices come after every
+;;; proposal (lower salience) and only while none is made; a teammate's claim on
+;;; the machine keeps us away (the glue tries the claim once, never waits in line).
+(defrule stock-a-cap
+  (declare (salience -5))
+  (me (in-field TRUE) (holding FALSE) (piece-at "") (left-prepared ""))
+  (not (task (state CLAIMING|ACTIVE)))
+  (not (proposal))
+  (not (execute))
+  (not (stock))
+  (not (fill))
+  (game (time ?now) (end ?end&:(< ?now (- ?end 60.0))))
+  (cap-station (name ?cs))
+  (not (cap-buffered (station ?cs)))
+  (not (claim (resource ?cs)))
+  (test (usable ?cs ?now))
+  =>
+  (assert (stock (machine ?cs))))
+
+(defrule fill-a-slide
+  (declare (salience -6))
+  (me (in-field TRUE) (holding FALSE) (piece-at "") (left-prepared ""))
+  (not (task (state CLAIMING|ACTIVE)))
+  (not (proposal))
+  (not (execute))
+  (not (stock))
+  (not (fill))
+  (game (time ?now) (end ?end&:(< ?now (- ?end 30.0))))
+  (settings (max-slide ?max))
+  (slide (station ?rs) (bases ?n&:(< ?n ?max)))
+  (not (slide (station ?other&~?rs) (bases ?m&:(< ?m ?n))))  ; the emptiest slide
+  (not (claim (resource =(str-cat ?rs "-fill"))))
+  (test (usable ?rs ?now))
+  =>
+  (assert (fill (machine ?rs))))
+
 ;;; ---- choosing -------------------------------------------------------------
 (defrule propose-order-unit
   (logical
     (me (in-field TRUE) (holding FALSE) (piece-at "") (left-prepared ""))
     (not (task (state CLAIMING|ACTIVE)))
     (game (time ?now) (end ?game-end))
-    (settings (start-margin ?margin))
+    (settings (start-margin ?margin) (ds-time ?ds))
     (order (id ?id) (begin ?begin) (end ?end) (cap ?cap) (rings $?rings)
-           (points ?points) (estimate ?est))
+           (points ?points) (estimate ?full) (cap-part ?cap-part))
     (order-unit (order ?id) (unit ?unit))
     (not (claim (resource =(unit-resource ?id ?unit))))
     (not (cooldown (resource =(unit-resource ?id ?unit))))
-    (test (>= (+ ?now ?est ?margin) ?begin))         ; its time has come
-    (test (<= (+ ?now ?est) ?game-end))               ; it can still be delivered
+    (test (>= (+ ?now (expected ?full ?cap-part ?cap ?rings) ?margin) ?begin)) ; its time has come
+    (test (<= (+ ?now (expected ?full ?cap-part ?cap ?rings) ?ds) ?game-end)) ; registers in time
     (test (neq (cap-station-for ?cap) ""))
     (test (rings-known ?rings)))
   (test (usable (cap-station-for ?cap) ?now))
+  ;; a C0 goes straight to its cap station: not while a teammate works there
+  ;; (waiting in line would idle this robot; another order or a chore is better)
+  (test (or (> (length$ ?rings) 0) (not (held-by-teammate (cap-station-for ?cap)))))
   =>
+  (bind ?est (expected ?full ?cap-part ?cap ?rings))
   (bind ?finish (max (+ ?now ?est) ?begin))
   (bind ?pay (if (<= (+ ?now ?est) ?end) then ?points else (- ?points 15)))
   (assert (proposal (order ?id) (unit ?unit) (rate (/ ?pay (max 1.0 (- ?finish ?now)))))))
@@ -272,4 +334,6 @@
            (find-all-facts ((?f dispose)) TRUE)
            (find-all-facts ((?f clear)) TRUE)
            (find-all-facts ((?f flush)) TRUE)
+           (find-all-facts ((?f stock)) TRUE)
+           (find-all-facts ((?f fill)) TRUE)
            (find-all-facts ((?f task)) (member$ ?f:state (create$ CLAIMING ACTIVE)))))

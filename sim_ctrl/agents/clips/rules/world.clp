@@ -33,7 +33,8 @@
   (slot end (type NUMBER))
   (slot gate (type INTEGER))
   (slot points (type NUMBER))                     ; what a delivery in its window pays
-  (slot estimate (type NUMBER)))                  ; seconds from taking it to the DS
+  (slot estimate (type NUMBER))                   ; seconds from taking it to the DS
+  (slot cap-part (type NUMBER) (default 0.0)))    ; of which buffering the cap
 
 ;;; One unit of an order still to deliver: units delivered+1 .. requested.
 (deftemplate order-unit
@@ -59,6 +60,15 @@
   (slot resource (type STRING))
   (slot robot (type INTEGER)))
 
+;;; What the team channel says is stocked: the bases on a ring station's slide,
+;;; a cap buffered in a cap station (see Board in robot.py).
+(deftemplate slide
+  (slot station (type STRING))
+  (slot bases (type INTEGER)))
+
+(deftemplate cap-buffered
+  (slot station (type STRING)))
+
 ;;; A machine to stay away from until a time (the other team blocked a side).
 (deftemplate avoid
   (slot machine (type STRING))
@@ -66,4 +76,6 @@
 
 (deftemplate settings
   (slot start-margin (type NUMBER) (default 40.0)) ; start a product this early
-  (slot max-slide (type INTEGER) (default 3)))
+  (slot max-slide (type INTEGER) (default 3))
+  (slot ds-time (type NUMBER) (default 30.0)))     ; mean DS processing: a delivery
+                                                   ; registers this long after the put

@@ -1,0 +1,64 @@
+"""The `clips` agent in whole in-process games: what its robots do when no
+order can be started, and a blocked base station that once stopped a team.
+
+The agent's rules are in sim_ctrl/agents/clips/rules/*.clp; its games over
+TCP with one process per robot are in tests/test_teams.py, its scores under
+other rules in tests/test_variants.py.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sim_ctrl.agents import make_agent
+from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.sim.variants import rules
+
+
+def play(seed: int, variant: str = "default") -> dict[str, Any]:
+    report: dict[str, Any] = Game(
+        seed,
+        TeamSetup("clips", make_agent("clips"), agent_name="clips"),
+        TeamSetup("idle", make_agent("idle"), agent_name="idle"),
+        rules(variant),
+    ).play()
+    return report
+
+
+def test_robots_with_no_order_to_start_stock_caps_and_slides() -> None:
+    report = play(0, "production-300")
+    retrieved = {
+        e["machine"]
+        for e in report["events"]
+        if e["type"] == "prepare"
+        and e.get("operation") == "RETRIEVE_CAP"
+        and e["t"] < 70.0
+        and e["machine"].startswith("C-")
+    }
+    # One robot takes the only order active from the start; the others stock.
+    assert retrieved == {"C-CS1", "C-CS2"}
+    slide_points = [
+        p
+        for p in report["points"]
+        if p["team"] == "CYAN" and p["reason"].startswith("Added additional base")
+    ]
+    assert len(slide_points) >= 4, slide_points
+    assert not any(
+        p["game-time"] < 110.0 for p in report["points"] if p["reason"].startswith("Delivered")
+    )
+    assert report["total-points"][0] > 20
+
+
+def test_a_base_nobody_took_does_not_block_the_base_station() -> None:
+    # Seed 14: a feed interrupted with a base in the gripper was followed by a
+    # get-base whose grab failed, leaving the new base at the BS output; every
+    # later prepare of the BS was refused and the team scored 40 all game.
+    report = play(14)
+    refused = [
+        e
+        for e in report["events"]
+        if e["type"] == "prepare" and e["machine"] == "C-BS" and e["outcome"] != "accepted"
+    ]
+    deliveries = [d for d in report["deliveries"] if d["team"] == "CYAN"]
+    assert len(deliveries) >= 3, (deliveries, refused[:3])
+    assert report["total-points"][0] > 150
