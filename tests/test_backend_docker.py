@@ -108,8 +108,9 @@ def served_game(answer: str) -> list[dict[str, Any]]:
 
 RUN = secrets.token_hex(3)
 """This session's suffix of namespaces and stores: suites of other trees share the engine."""
-STORE_X = f"store-x-{RUN}"
-STORE_Y = f"store-y-{RUN}"
+STORE_X = f"{RUN}aa00000000"
+STORE_Y = f"{RUN}bb00000000"
+"""Store digests (GameContext.store): their first 8 characters go into the object names."""
 
 
 def ns(name: str) -> str:
@@ -368,31 +369,49 @@ def test_cleanup_removes_only_dead_claims_of_its_store(
     assert remaining(live) == (0, 0)
 
 
-def test_a_leftover_of_a_dead_claim_is_replaced_and_one_of_another_store_refused(
+def test_a_leftover_of_a_dead_claim_is_replaced_and_another_stores_game_left_alone(
     docker_engine: DockerEngine, backend: DockerBackend
 ) -> None:
     # A runner of STORE_X killed mid-game: its game stays (teardown never ran).
     namespace = ns("sim-left-1")
     killed = DockerBackend(docker_engine.host, image_tag=docker_engine.image_tag)
     leftover = killed.launch(served_game("A"), context(namespace, "claim-1", STORE_X))
+    label = f"label={LABEL_NAMESPACE}={namespace}"
+
+    def claims() -> list[str]:
+        return sorted(
+            docker_engine.docker(
+                "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
+            ).split()
+        )
+
     try:
         # The job's next claim in the same store takes the names over.
         again = backend.launch(served_game("B"), context(namespace, "claim-2", STORE_X))
         assert not set(again.networks) & set(leftover.networks)
-        label = f"label={LABEL_NAMESPACE}={namespace}"
-        claims = docker_engine.docker(
-            "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
-        ).split()
-        assert claims == ["claim-2"] * 4
-        # Another store's runner (another suite on the engine) never removes that game.
-        refused = rf"network {namespace}-\w+ already .* claim claim-2 of job T:{namespace}"
-        with pytest.raises(TemporaryError, match=refused):
-            backend.launch(served_game("C"), context(namespace, "claim-1", STORE_Y))
-        assert (
-            docker_engine.docker(
-                "ps", "-a", "--filter", label, "--format", '{{.Label "sim-ctrl/claim"}}'
-            ).split()
-            == ["claim-2"] * 4
-        )
+        assert claims() == ["claim-2"] * 4
+        # Another store with the same job (the same tournament names) on the same engine:
+        # its own names (the store digest in them), both games run side by side.
+        other = backend.launch(served_game("C"), context(namespace, "claim-1", STORE_Y))
+        assert claims() == ["claim-1"] * 4 + ["claim-2"] * 4
+        names = docker_engine.docker("ps", "-a", "--filter", label, "--format", "{{.Names}}")
+        assert {n.rpartition(f"{namespace}-")[2].split("-")[0] for n in names.split()} == {
+            STORE_X[:8],
+            STORE_Y[:8],
+        }
+        assert probe(docker_engine, other, "agent-magenta", "refbox:4444") == {
+            "refbox:4444": "refbox of C"
+        }
+        backend.teardown(other)
+        assert claims() == ["claim-2"] * 4  # the other store's teardown took only its own
+        # A name taken by something sim-ctrl did not make is refused, saying so.
+        squatter = f"{namespace}-{STORE_Y[:8]}-cyan"
+        docker_engine.docker("network", "create", "--internal", squatter)
+        try:
+            with pytest.raises(TemporaryError, match=rf"network {squatter} .*not made by sim-ctrl"):
+                backend.launch(served_game("D"), context(namespace, "claim-3", STORE_Y))
+        finally:
+            docker_engine.docker("network", "rm", squatter)
+        assert claims() == ["claim-2"] * 4
     finally:
         killed.teardown(leftover)

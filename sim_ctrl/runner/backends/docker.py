@@ -27,8 +27,12 @@ only decides how to start, watch and stop them:
   container; team containers run as user 10001 with a read-only root
   filesystem (a small tmpfs at /tmp), no capabilities, no new privileges
   and a pids limit;
-- everything carries labels: job, namespace, claim digest, runner and store
-  (`GameContext`), so `cleanup` finds the leftovers of dead claims;
+- names are `<namespace>-<store>-<pod>[-<container>]` (networks
+  `<namespace>-<store>-<colour>`), `<store>` the first 8 hex digits of the
+  store digest, so two job stores with the same tournament names share an
+  engine without taking each other's names; everything carries labels: job,
+  namespace, claim digest, runner and store (`GameContext`), so `cleanup`
+  finds the leftovers of dead claims;
 - `wait` polls the game's container states (one list call per poll); a
   container killed for its memory limit is reported with reason OOMKilled;
   `teardown` removes containers and networks (force: a finished game has
@@ -102,6 +106,8 @@ PARALLEL_CALLS = 8
 """Engine calls of one launch or teardown in flight at once (a game has 3 pods, 7 containers)."""
 POLL_SECONDS = 0.05
 """Wall seconds between two looks at the game's container states in `wait`."""
+STORE_NAME_CHARS = 8
+"""Hex digits of the store digest in object names (the labels carry all of it)."""
 SIM_IMAGES = frozenset({"sim-ctrl/rcll-sim", "sim-ctrl/agent", "sim-ctrl/controller"})
 """The project's images (scripts/build-images); `image_tag` applies to these only."""
 
@@ -280,7 +286,8 @@ class DockerBackend(Backend):
                 continue
             self._remove_containers(ids)
             self._remove_networks(nets)
-            for folder in Path(tempfile.gettempdir()).glob(f"sim-ctrl-docker-{namespace}-*"):
+            prefix = object_prefix(GameContext(job_name, namespace, store=store))
+            for folder in Path(tempfile.gettempdir()).glob(f"sim-ctrl-docker-{prefix}-*"):
                 shutil.rmtree(folder, ignore_errors=True)
             removed.append(
                 f"{namespace} ({job_name}): {len(ids)} container(s), {len(nets)} network(s)"
@@ -309,11 +316,12 @@ class DockerBackend(Backend):
         context = handle.context
         labels = _labels(context)
         colors = sorted({p.team_color or "team" for p in plan.pods if p.is_team})
-        wanted = {color: f"{context.namespace}-{color}" for color in colors}
+        prefix = object_prefix(context)
+        wanted = {color: f"{prefix}-{color}" for color in colors}
         if not wanted or sum(not p.is_team for p in plan.pods) > 1:
             # Sim pods talk among themselves on a network no team joins; a lone sim pod
             # (the usual game) has nobody to talk to there, and the game one network less.
-            wanted = {"sim": f"{context.namespace}-sim", **wanted}
+            wanted = {"sim": f"{prefix}-sim", **wanted}
         api = self._client()
 
         def create_network(network: str) -> str:
@@ -398,7 +406,7 @@ class DockerBackend(Backend):
     ) -> str:
         """The pod's infra container, created and connected to its networks (not started)."""
         api = self._client()
-        name = f"{handle.context.namespace}-{pod.name}"
+        name = f"{object_prefix(handle.context)}-{pod.name}"
         endpoint = api.create_endpoint_config(aliases=aliases or None)
         host_config = api.create_host_config(
             network_mode=networks[0],
@@ -492,7 +500,7 @@ class DockerBackend(Backend):
             **limits,
             **team,
         )
-        name = f"{handle.context.namespace}-{pod.name}-{container.name}"
+        name = f"{object_prefix(handle.context)}-{pod.name}-{container.name}"
         created = self._create_named(
             "container",
             name,
@@ -521,9 +529,10 @@ class DockerBackend(Backend):
     ) -> Any:
         """`create()` a network or container called `name`, first removing a dead leftover.
 
-        A name is taken when a runner was killed before it tore its game down,
-        or when another store's runner plays a game of the same namespace on
-        this engine. A leftover of this store's job is dead (the caller holds
+        A name is taken when a runner was killed before it tore its game down
+        (names carry the store digest, so another store's games never take
+        them, but for a digest prefix shared by chance or an object someone
+        else made). A leftover of this store's job is dead (the caller holds
         the job's current claim) and is removed; anything else is a
         `TemporaryError` saying whose it is.
         """
@@ -628,7 +637,7 @@ class DockerBackend(Backend):
         with self._lock:  # the pods of a game are created side by side
             if handle.files_dir is None:
                 handle.files_dir = Path(
-                    tempfile.mkdtemp(prefix=f"sim-ctrl-docker-{handle.context.namespace}-")
+                    tempfile.mkdtemp(prefix=f"sim-ctrl-docker-{object_prefix(handle.context)}-")
                 )
         folder = handle.files_dir / f"{pod.name}.{container.name}"
         folder.mkdir(mode=0o700)
@@ -793,6 +802,14 @@ class DockerBackend(Backend):
         if not isinstance(handle, DockerHandle):
             raise TypeError(f"not a docker backend handle: {handle!r}")
         return handle
+
+
+def object_prefix(context: GameContext) -> str:
+    """What the names of a game's networks and containers start with: its namespace and
+    the first `STORE_NAME_CHARS` of the store digest (`sim-t-000007-a-vs-b-1-3f2a9c1d`),
+    so that runners of two job stores on one engine never want the same name."""
+    store = context.store[:STORE_NAME_CHARS]
+    return f"{context.namespace}-{store}" if store else context.namespace
 
 
 def _labels(context: GameContext) -> dict[str, str]:
