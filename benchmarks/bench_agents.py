@@ -14,8 +14,10 @@ pddl1 (the pddl agent with one robot, templates/team-pddl1.j2).
    default-rules mean (goal: no ratio below 0.5 x the variant's time share).
 4. Lockstep over TCP with robot pods: clips vs clips as eight processes
    (rcll-refbox and one `rcll-agent clips --role robot` per robot), and
-   greedy vs greedy as three for comparison; wall seconds per game, median
-   over --tcp-seeds seeds (goal: clips <= 2 s on an idle 2-core machine).
+   greedy vs greedy as three for comparison; wall seconds per game in all
+   (processes started to report) and after start-up (a controller starts the
+   game once every client said hello), median over --tcp-seeds seeds (goal:
+   clips <= 2 s in all on an idle 2-core machine).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import resource
 import socket
 import statistics
 import subprocess
@@ -145,13 +148,79 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def tcp_game(seed: int, agent: str) -> tuple[float, list[int]]:
-    """One lockstep game over TCP; clips as one process per robot."""
+class Controller:
+    """A controller connection (socket + JSON lines): status, start_game, game_over."""
+
+    def __init__(self, port: str, key: str, timeout: float = 30.0):
+        deadline = time.perf_counter() + timeout
+        while True:
+            try:
+                self.sock = socket.create_connection(("127.0.0.1", int(port)), timeout=timeout)
+                break
+            except OSError:
+                if time.perf_counter() > deadline:
+                    raise
+                time.sleep(0.02)
+        self.file = self.sock.makefile("rwb")
+        self.ids = itertools.count(1)
+        self.call("hello", {"role": "controller", "key": key, "follow": False})
+
+    def send(self, method: str, params: dict[str, Any]) -> int:
+        request_id = next(self.ids)
+        line = {"jsonrpc": "2.0", "id": request_id, "method": method, "params": params}
+        self.file.write(json.dumps(line).encode() + b"\n")
+        self.file.flush()
+        return request_id
+
+    def call(self, method: str, params: dict[str, Any]) -> Any:
+        request_id = self.send(method, params)
+        while True:
+            message = self.read()
+            if message.get("id") == request_id and "method" not in message:
+                if "error" in message:
+                    raise RuntimeError(f"{method}: {message['error']}")
+                return message["result"]
+
+    def read(self) -> dict[str, Any]:
+        line = self.file.readline()
+        if not line:
+            raise RuntimeError("the refbox closed the controller connection")
+        message: dict[str, Any] = json.loads(line)
+        return message
+
+    def game_over(self) -> dict[str, Any]:
+        while True:
+            message = self.read()
+            if message.get("method") == "game_over":
+                report: dict[str, Any] = message["params"]["report"]
+                return report
+
+    def close(self) -> None:
+        self.file.close()
+        self.sock.close()
+
+
+def children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def tcp_game(seed: int, agent: str) -> tuple[float, float, float, list[int]]:
+    """One lockstep game over TCP; clips as one process per robot.
+
+    Returns the wall seconds from starting the processes to the report, the
+    wall seconds of the game itself (from `start_game`, sent by a controller as
+    soon as every client said hello, to `game_over`), the CPU seconds of all
+    the game's processes and the points.
+    """
     port = str(free_port())
     teams = (("A", "CYAN", "ka"), ("B", "MAGENTA", "kb"))
+    control_key = "bench-control"
+    cpu = children_cpu()
     start = time.perf_counter()
     refbox = subprocess.Popen(
-        [BIN / "rcll-refbox", "--seed", str(seed), "--port", port]
+        [BIN / "rcll-refbox", "--seed", str(seed), "--port", port, "--start", "manual"]
+        + ["--control-key", control_key]
         + [arg for name, color, key in teams for arg in (f"--team-{color.lower()}", name)]
         + [arg for _, color, key in teams for arg in (f"--key-{color.lower()}", key)],
         stdout=subprocess.PIPE,
@@ -170,25 +239,41 @@ def tcp_game(seed: int, agent: str) -> tuple[float, list[int]]:
     clients = [
         subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for c in commands
     ]
-    out, _ = refbox.communicate(timeout=300)
+    controller = Controller(port, control_key)
+    while controller.call("status", {})["missing"]:
+        time.sleep(0.005)
+    game_start = time.perf_counter()
+    controller.call("start_game", {})
+    report = controller.game_over()
+    game_wall = time.perf_counter() - game_start
+    controller.close()
+    refbox.communicate(timeout=300)
     wall = time.perf_counter() - start
     for client in clients:
         client.wait(timeout=30)
-    report = json.loads(out.strip().splitlines()[-1])
-    return wall, report["total-points"]
+    return wall, game_wall, children_cpu() - cpu, report["total-points"]
 
 
 def robot_pods(seeds: int) -> bool:
     print(f"\n4. lockstep over TCP ({seeds} seeds): wall seconds per game")
     medians = {}
     for agent, processes in (("greedy", 3), ("clips", 8)):
-        walls = []
+        walls, games, cpus = [], [], []
         for seed in range(1, seeds + 1):
-            wall, points = tcp_game(seed, agent)
+            wall, game, cpu, points = tcp_game(seed, agent)
             walls.append(wall)
-            print(f"   {agent:<6} seed {seed}: {wall:5.2f} s, score {points[0]}:{points[1]}")
+            games.append(game)
+            cpus.append(cpu)
+            print(
+                f"   {agent:<6} seed {seed}: {wall:5.2f} s in all, {game:5.2f} s after start-up, "
+                f"CPU {cpu:5.2f} s, score {points[0]}:{points[1]}"
+            )
         medians[agent] = statistics.median(walls)
-        print(f"   {agent:<6} median {medians[agent]:.2f} s ({processes} processes)")
+        print(
+            f"   {agent:<6} median {medians[agent]:.2f} s in all, "
+            f"{statistics.median(games):.2f} s after start-up, CPU "
+            f"{statistics.median(cpus):.2f} s ({processes} processes)"
+        )
     ratio = medians["clips"] / medians["greedy"]
     print(
         f"   clips / greedy wall ratio {ratio:.2f}; clips median {medians['clips']:.2f} s "

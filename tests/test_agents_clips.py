@@ -1,5 +1,8 @@
 """The `clips` agent in whole in-process games: what its robots do when no
-order can be started, and a blocked base station that once stopped a team.
+order can be started, and a blocked base station that once stopped a team;
+
+Its robots sleep (`Agent.sleep_until`) while nothing can change their mind
+without news: the same games, event for event, as when called every round.
 
 The agent's rules are in sim_ctrl/agents/clips/rules/*.clp; its games over
 TCP with one process per robot are in tests/test_teams.py, its scores under
@@ -10,7 +13,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
+
 from sim_ctrl.agents import make_agent
+from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.variants import rules
 
@@ -62,3 +68,43 @@ def test_a_base_nobody_took_does_not_block_the_base_station() -> None:
     deliveries = [d for d in report["deliveries"] if d["team"] == "CYAN"]
     assert len(deliveries) >= 3, (deliveries, refused[:3])
     assert report["total-points"][0] > 150
+
+
+class Awake(Agent):
+    """Wraps an agent and never sleeps: the reference game."""
+
+    def __init__(self, inner: Agent):
+        self.inner = inner
+        self.name = inner.name
+
+    def setup(self, hello: dict[str, Any]) -> None:
+        self.inner.setup(hello)
+
+    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return self.inner.step(now, messages)
+
+
+@pytest.mark.parametrize(
+    ("seed", "magenta", "variant"),
+    [(3, "clips", "default"), (1, "greedy", "durations-0"), (5, "clips", "durations-0")],
+)
+def test_sleeping_clips_robots_play_the_same_game(seed: int, magenta: str, variant: str) -> None:
+    # Seed 5 with durations 0 is a tie: the overtime moves the end of the game.
+    def game(wrap: bool) -> dict[str, Any]:
+        agents = [make_agent("clips"), make_agent(magenta)]
+        if wrap:
+            agents = [Awake(agent) for agent in agents]
+        report: dict[str, Any] = Game(
+            seed,
+            TeamSetup("A", agents[0], agent_name="A"),
+            TeamSetup("B", agents[1], agent_name="B"),
+            rules(variant),
+        ).play()
+        return report
+
+    asleep, awake = game(False), game(True)
+    assert asleep["events"] == awake["events"]
+    assert asleep["points"] == awake["points"]
+    assert asleep["total-points"] == awake["total-points"]
+    calls = asleep["agents"]["CYAN"]["calls"]
+    assert calls < 0.6 * awake["agents"]["CYAN"]["calls"], (calls, awake["agents"]["CYAN"])

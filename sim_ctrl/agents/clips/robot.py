@@ -22,6 +22,7 @@ over the wire.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Generator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +58,8 @@ CHORE_CLAIM_TIMEOUT = 10.0
 """Game seconds a chore's claim may take to be decided (one step, normally)."""
 CHORE_AVOID = 30.0
 """Game seconds a machine is left alone after a chore there failed."""
+NEVER = 1.0e9
+"""What `next-wake` (tasks.clp) answers when no time condition is pending."""
 START_MARGIN = 40.0
 """Game seconds a product is started earlier than its estimate says (waits, contention)."""
 
@@ -134,6 +137,7 @@ class ClipsRobot(TaskAgent):
         self._running: Any = None  # the (execute) fact being run
         self._decided: list[Any] = []
         self._task_active = False
+        self._idle_until = 0.0
         self.piece_at = ""
         self.left_prepared = ""
 
@@ -404,6 +408,7 @@ class ClipsRobot(TaskAgent):
     def next_task(self, robot: str) -> Task | None:
         world = self.world
         assert world is not None
+        self._idle_until = 0.0
         self._run_rules()
         if any(resource.startswith("order-") for resource in self._pending_claims):
             return None  # wait a step for the teammates to object
@@ -418,7 +423,30 @@ class ClipsRobot(TaskAgent):
         info = world.robots.get(robot)
         if info is not None and info.in_field and info.location in self.exclusive:
             return self._step_aside(info.location)
+        wake = float(self.env.eval(f"(next-wake {float(world.time)!r})"))
+        if not world.overtime and world.time < self.game_end:
+            wake = min(wake, self.game_end)  # a tie's overtime moves the end (deliverable orders)
+        self._idle_until = math.inf if wake >= NEVER else wake
         return None
+
+    def sleep_until(self) -> float:
+        """Until when this robot needs no call without news (`Agent.sleep_until`).
+
+        A claim made this step is decided in the next one, so it asks for that;
+        an idle robot (the rules chose nothing) sleeps until the next instant a
+        rule's time condition can change (`next-wake` in tasks.clp: an order's
+        time coming, a cooldown or avoidance ending, a retry's pause) — anything
+        else that could change its mind (orders, machines, teammates' messages)
+        is news; a running task answers as the task runtime does.
+        """
+        world = self.world
+        if world is None or not world.running:
+            return 0.0
+        if any(sent >= self._step_no for sent in self._pending_claims.values()):
+            return 0.0
+        if self._tasks.get(self.robot) is None:
+            return self._idle_until
+        return super().sleep_until()
 
     def task_failed(self, robot: str, error: BaseException) -> None:
         fact = self._running
@@ -514,7 +542,10 @@ class ClipsRobot(TaskAgent):
                 self._claim(machine)
             yield from self._off_the_side()
             yield WaitUntil(
-                lambda w: self._holds(machine), timeout=LOCK_TIMEOUT, what=f"the {machine} lock"
+                lambda w: self._holds(machine),
+                timeout=LOCK_TIMEOUT,
+                what=f"the {machine} lock",
+                wakes=math.inf,  # a teammate's release is news (sleep_until: undecided claims)
             )
 
     def _try_lock(self, resource: str) -> Generator[Any, Any, bool]:
@@ -532,6 +563,7 @@ class ClipsRobot(TaskAgent):
             lambda w: self._pending_claims.get(resource, self._step_no) < self._step_no,
             timeout=CHORE_CLAIM_TIMEOUT,
             what=f"the {resource} claim",
+            wakes=math.inf,  # decided by the next step, which sleep_until asks for
         )
         if self.board.holder(resource) == self.number:
             return True
@@ -554,6 +586,7 @@ class ClipsRobot(TaskAgent):
             lambda w: w.machine_state(machine) in ("READY-AT-OUTPUT", "BROKEN"),
             timeout=PROCESS_TIMEOUT,
             what=f"{machine} to finish",
+            wakes=math.inf,
         )
         if self._state(machine) == "BROKEN":
             raise ActionFailed(f"{machine} broke with our piece")
@@ -583,7 +616,10 @@ class ClipsRobot(TaskAgent):
                 accepted=frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"}),
             )
             yield WaitUntil(
-                lambda w: w.machine_state(bs) == "READY-AT-OUTPUT", timeout=30.0, what=bs
+                lambda w: w.machine_state(bs) == "READY-AT-OUTPUT",
+                timeout=30.0,
+                what=bs,
+                wakes=math.inf,
             )
             yield from self._grab(f'get_product_from{{place="{bs}", side="output"}}')
         finally:
@@ -760,7 +796,7 @@ class ClipsRobot(TaskAgent):
             begin = float(task.delivery_period_begin) - self.timing.ds_min
             if self.now < begin:
                 yield self._goto(self.paths.aside(f"{ds}-I"))
-                yield WaitUntil(lambda w: w.time >= begin, what="the delivery window")
+                yield WaitUntil(lambda w: w.time >= begin, what="the delivery window", wakes=begin)
         yield from self._lock(ds)
         try:
             yield self._goto(f"{ds}-I")

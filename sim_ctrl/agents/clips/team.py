@@ -80,3 +80,9 @@ class ClipsAgent(Agent):
         if any(self._mail.values()):
             out.append(msg.request(msg.SYNC, {}, SYNC_ID))
         return out
+
+    def sleep_until(self) -> float:
+        """The earliest of the robots' answers; 0.0 while a team message waits."""
+        if any(self._mail.values()):
+            return 0.0
+        return min((robot.sleep_until() for robot in self.robots.values()), default=0.0)

@@ -325,6 +325,23 @@
   (retract ?t))
 
 ;;; ---- for the glue -----------------------------------------------------------
+;;; The next game time after ?now at which a time condition of these rules can
+;;; change while nothing else does: an order's time comes, a cooldown or an
+;;; avoidance ends, a step's retry pause is over (1.0e9: none). A robot with
+;;; nothing to do sleeps until then or news (robot.py, sleep_until).
+(deffunction next-wake (?now)
+  (bind ?wake 1.0e9)
+  (do-for-all-facts ((?c cooldown)) (>= ?c:until ?now) (bind ?wake (min ?wake ?c:until)))
+  (do-for-all-facts ((?a avoid)) (>= ?a:until ?now) (bind ?wake (min ?wake ?a:until)))
+  (do-for-all-facts ((?s step)) (and (eq ?s:state PENDING) (>= ?s:not-before ?now))
+    (bind ?wake (min ?wake ?s:not-before)))
+  (bind ?margin 0.0)
+  (do-for-fact ((?set settings)) TRUE (bind ?margin ?set:start-margin))
+  (do-for-all-facts ((?o order)) TRUE
+    (bind ?due (- ?o:begin (expected ?o:estimate ?o:cap-part ?o:cap ?o:rings) ?margin))
+    (if (> ?due ?now) then (bind ?wake (min ?wake ?due))))
+  (return ?wake))
+
 ;;; Everything the glue acts on after a run, in one call: claims to send, the
 ;;; step or chore to run, and whether a task is under way.
 (deffunction decisions ()
