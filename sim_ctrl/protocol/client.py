@@ -2,11 +2,13 @@
 
 `Connection` is a blocking line-protocol connection (`hello`, `call`,
 `send`, `receive`; `receive(timeout=...)` waits at most that long and raises
-`TimeoutError`, leaving the connection usable). `run_agent` plays one game with any
-`sim_ctrl.protocol.agent.Agent` over the wire: it collects notifications
-and responses until the referee's `step`, calls `agent.step`, sends the
-requests and answers `sync` (saying how long the agent may sleep,
-`Agent.sleep_until`) — exactly the calls the simulator makes in process.
+`TimeoutError`, leaving the connection usable; `receive_all` returns every
+message that has arrived, a round's news and step from one read).
+`run_agent` plays one game with any `sim_ctrl.protocol.agent.Agent` over
+the wire: it collects notifications and responses until the referee's
+`step`, calls `agent.step`, sends the requests and answers `sync` (saying
+how long the agent may sleep, `Agent.sleep_until`) — exactly the calls the
+simulator makes in process.
 Imports nothing but the protocol package, so it can ship to teams.
 """
 
@@ -101,6 +103,32 @@ class Connection:
         if not line:
             return None
         return decode(line.rstrip(b"\r\n"))
+
+    def receive_all(self) -> list[dict[str, Any]]:
+        """Every whole message that has arrived, waiting for the first (the
+        backlog first); [] when the refbox closed. One read and one pass over
+        the bytes for a whole round of messages, as the refbox writes it.
+        """
+        if self.backlog:
+            messages, self.backlog = self.backlog, []
+            return messages
+        while True:
+            end = self._buffer.rfind(b"\n")
+            if end >= 0:
+                data = bytes(self._buffer[: end + 1])
+                del self._buffer[: end + 1]
+                self._scanned = 0
+                return [decode(line.rstrip(b"\r")) for line in data.split(b"\n")[:-1]]
+            self._scanned = len(self._buffer)
+            if self._closed_by_peer:
+                line = bytes(self._buffer)
+                self._buffer.clear()
+                self._scanned = 0
+                return [decode(line.rstrip(b"\r"))] if line else []
+            chunk = self._socket.recv(RECEIVE_BYTES)
+            if not chunk:
+                self._closed_by_peer = True
+            self._buffer += chunk
 
     def _readline(self, timeout: float | None = None) -> bytes:
         """The next line with its newline; at the end of the stream what is
@@ -223,15 +251,25 @@ def run_agent(
     summary = RunSummary()
     try:
         agent.setup(connection.hello(team, color, key, role, robot))
-        pending: list[dict[str, Any]] = []
-        while True:
-            try:
-                message = connection.receive()
-            except ConnectionError:
-                break
-            if message is None:
-                break
-            if message.get("method") == STEP:
+        _play(agent, connection, summary)
+    finally:
+        connection.close()
+    return summary
+
+
+def _play(agent: Agent, connection: Connection, summary: RunSummary) -> None:
+    """Step `agent` at each `step` of the refbox until the connection ends."""
+    pending: list[dict[str, Any]] = []
+    while True:
+        try:
+            messages = connection.receive_all()
+        except ConnectionError:
+            return
+        if not messages:
+            return
+        for message in messages:
+            method = message.get("method")
+            if method == STEP:
                 summary.steps += 1
                 now = float(message["params"]["game_time"])
                 summary.last_game_time = now
@@ -241,14 +279,11 @@ def run_agent(
                     # The step's requests and its sync in one write (one system call).
                     connection.send_all([*requests, msg.request(msg.SYNC, sync_params(agent))])
                 except OSError:
-                    break
+                    return
                 summary.requests += len(requests)
                 continue
-            if message.get("method") == msg.GAME_STATE:
+            if method == msg.GAME_STATE:
                 summary.final_phase = message["params"]["phase"]
             if "error" in message:
                 summary.errors += 1
             pending.append(message)
-    finally:
-        connection.close()
-    return summary

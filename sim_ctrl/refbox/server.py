@@ -735,7 +735,10 @@ class RefboxServer:
                     self._receive_safely(client, item)
                     if client.closed:
                         break
-                await self._drain(client)
+                # Answers go out now; the loop runs again at the next read anyway.
+                client.flush()
+                if not client.closed and client.writer.transport.get_write_buffer_size():
+                    await self._drain(client)
         except (ConnectionError, asyncio.IncompleteReadError):
             pass
         finally:
