@@ -12,15 +12,25 @@ as game.yaml.j2 renders them) and prints
 2. the controller's own time per game, by phase (claim, render, launch,
    collect, store; goal: their sum <= 0.5 s), separately from the game
    itself (launch to the end of run-game) and the teardown.
+
+With `--create-only` it times create-tournament instead (into a temporary
+SQLite store, every game rendered and validated as the command does): 3
+reference teams x 634 iterations = 3,804 jobs (goal <= 2 s: each pairing is
+rendered once) and 62 teams x 1 iteration = 3,782 jobs that are all distinct
+pairings (each team a copy of team-greedy.j2 under its own name), where
+every pairing is rendered, loaded and checked on its own.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import shutil
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from sim_ctrl.agents import AGENTS
@@ -31,6 +41,7 @@ from sim_ctrl.runner.backends.local import LocalBackend
 from sim_ctrl.runner.controller import RunOptions, Timings, run_sim_jobs
 from sim_ctrl.store.base import open_store
 
+GOAL_CREATE_SECONDS = 2.0
 GOAL_GAMES_PER_HOUR = 1000.0
 GOAL_OVERHEAD_SECONDS = 0.5
 PHASES = ("claim", "render", "launch", "collect", "store")
@@ -49,12 +60,55 @@ def stats_line(name: str, values: list[float]) -> str:
     )
 
 
+def time_create(renderer: TemplateRenderer, teams: list[str], iterations: int) -> tuple[int, float]:
+    """Jobs created and wall seconds of create_tournament into a fresh store."""
+    with tempfile.TemporaryDirectory(prefix="bench-create-") as folder:
+        store = open_store(f"sqlite:///{Path(folder) / 'jobs.sqlite'}")
+        started = time.perf_counter()
+        jobs = create_tournament(store, renderer, "Bench", teams, iterations, seed=1)
+        elapsed = time.perf_counter() - started
+        store.close()
+    return len(jobs), elapsed
+
+
+def create_only() -> int:
+    renderer = TemplateRenderer(default_templates_dir())
+    teams = ["greedy", "idle", "pddl"]
+    jobs, elapsed = time_create(renderer, teams, 634)
+    print(
+        f"create-tournament, {len(teams)} teams x 634 iterations: {jobs} jobs in {elapsed:.2f} s "
+        f"(goal <= {GOAL_CREATE_SECONDS:.0f} s)"
+    )
+    with tempfile.TemporaryDirectory(prefix="bench-templates-") as folder:
+        templates = Path(folder) / "templates"
+        shutil.copytree(default_templates_dir(), templates)
+        fragment = (templates / "team-greedy.j2").read_text(encoding="utf-8")
+        many = [f"Team{number:02d}" for number in range(62)]
+        for team in many:
+            (templates / f"team-{team}.j2").write_text(fragment, encoding="utf-8")
+        settled = time.time() - 5  # the team listing is kept once the folder is a second old
+        os.utime(templates, (settled, settled))
+        pairings, seconds = time_create(TemplateRenderer(templates), many, 1)
+    print(
+        f"create-tournament, {len(many)} teams x 1 iteration: {pairings} jobs, all distinct "
+        f"pairings, in {seconds:.2f} s ({seconds / pairings * 1000:.2f} ms per pairing)"
+    )
+    met = elapsed <= GOAL_CREATE_SECONDS
+    print(f"\nRESULT: goal {'met' if met else 'NOT met'}")
+    return 0 if met else 1
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--games", type=int, default=40, help="games to play (rounded up)")
     parser.add_argument("--parallel", type=int, default=2)
     parser.add_argument("--teams", nargs="*", help="teams (default: the reference agents)")
+    parser.add_argument(
+        "--create-only", action="store_true", help="time create-tournament instead (see above)"
+    )
     args = parser.parse_args()
+    if args.create_only:
+        return create_only()
 
     renderer = TemplateRenderer(default_templates_dir())
     teams = args.teams or reference_teams(renderer)

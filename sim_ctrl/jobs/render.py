@@ -421,7 +421,7 @@ class TemplateRenderer:
 
     def _load_yaml(self, name: str, text: str) -> list[Any]:
         try:
-            return list(yaml.load_all(text, Loader=_SafeLoader))
+            return _load_all(text)
         except yaml.YAMLError as error:
             mark = getattr(error, "problem_mark", None)
             if mark is not None:
@@ -435,6 +435,58 @@ class TemplateRenderer:
             raise TemplateError(
                 f"{self.templates_dir / name} rendered invalid YAML: {error}"
             ) from error
+
+
+_STR = "tag:yaml.org,2002:str"
+_SEQ = "tag:yaml.org,2002:seq"
+_MAP = "tag:yaml.org,2002:map"
+_NOT_PLAIN = re.compile(r"[&*!]|<<")
+"""Anchors, aliases, explicit tags and merge keys: text with any of these (or
+these characters anywhere, in a string say) is loaded by PyYAML alone."""
+
+
+def _load_all(text: str) -> list[Any]:
+    """`yaml.load_all(text, Loader=_SafeLoader)`, the same objects, faster.
+
+    PyYAML's C loader parses and composes in C but constructs each node in
+    Python through generic machinery; rendered manifests are plain block YAML
+    (no anchors, aliases, tags or merge keys), whose strings, lists and
+    mappings are built here directly (other scalars, ints, booleans, nulls,
+    floats, timestamps, by PyYAML's own constructor). create-tournament loads
+    four documents per pairing. Anything unusual goes to PyYAML whole, so
+    errors and special cases stay PyYAML's.
+    """
+    if _NOT_PLAIN.search(text) is None:
+        loader = _SafeLoader(text)
+        try:
+            documents = []
+            while loader.check_node():
+                documents.append(_construct(loader, loader.get_node()))
+            return documents
+        except (TypeError, _NotPlain):
+            pass  # an unhashable key, say: PyYAML says what is wrong
+        finally:
+            loader.dispose()
+    return list(yaml.load_all(text, Loader=_SafeLoader))
+
+
+class _NotPlain(Exception):
+    """A node `_construct` leaves to PyYAML."""
+
+
+def _construct(loader: Any, node: Any) -> Any:
+    tag = node.tag
+    if isinstance(node, yaml.ScalarNode):
+        return node.value if tag == _STR else loader.construct_object(node, deep=True)
+    if isinstance(node, yaml.SequenceNode) and tag == _SEQ:
+        return [_construct(loader, item) for item in node.value]
+    if isinstance(node, yaml.MappingNode) and tag == _MAP:
+        mapping = {}
+        for key_node, value_node in node.value:
+            key = _construct(loader, key_node)
+            mapping[key] = _construct(loader, value_node)  # TypeError if unhashable
+        return mapping
+    raise _NotPlain(tag)
 
 
 def _minor(version: str) -> tuple[int, ...]:
