@@ -63,8 +63,9 @@ STEP = "step"
 GAME_OVER = "game_over"
 POINTS = "points"
 YIELD_SECONDS = 0.001
-"""Wall seconds a lockstep game runs on at most without letting the event loop
-run (instants nobody is waited at: every client asleep, unresponsive or gone)."""
+"""Wall seconds a lockstep game with every team connected runs on at most
+without letting the event loop run (instants nobody is waited at: every
+client asleep, unresponsive or gone)."""
 LAST_SYNC_SECONDS = 0.5
 """Wall seconds the refbox waits at most for the answers to the game's last step."""
 MAX_WRITE_BUFFER = 16 * 1024 * 1024
@@ -392,14 +393,26 @@ class RefboxServer:
                 game.engine.run_due()
             if waited:
                 yield_at = loop.time() + YIELD_SECONDS
-            elif loop.time() >= yield_at:
-                # Nothing awaited for a while, so nothing let the event loop run: let
-                # it accept late connections and read what clients sent. (Not at each
-                # such instant: they are many, and a loop iteration is not free.)
+            elif loop.time() >= yield_at or self._may_join():
+                # Nothing awaited, so nothing let the event loop run: let it accept
+                # late connections and read what clients sent. Once every team is
+                # there, not at each such instant: they are many (all agents asleep),
+                # and a loop iteration is not free.
                 await asyncio.sleep(0)
                 yield_at = loop.time() + YIELD_SECONDS
             if not game.engine.run_instant():
                 break
+
+    def _may_join(self) -> bool:
+        """Whether a team has no open client or a connection awaits its hello:
+        then the game must not run ahead of the clients still coming."""
+        present = set()
+        for client in self.clients:
+            if not client.closed:
+                if not client.role:
+                    return True
+                present.add(client.team)
+        return any(team not in present for team in self.game.teams)
 
     async def _await_syncs(self, due: list[Client]) -> bool:
         """Wait up to step_timeout for the due clients that are not unresponsive;
