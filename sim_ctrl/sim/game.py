@@ -292,6 +292,8 @@ class Game:
                 gives nothing, and the next messages include the then current
                 game_state instead.
         """
+        if not self._dirty[team] and not self._outbox[team]:
+            return []  # most rounds: nothing at all for this team
         if self.now < sleep_until and not self.has_news(team):
             if msg.GAME_STATE in self._dirty[team]:
                 self._dirty[team].discard(msg.GAME_STATE)
