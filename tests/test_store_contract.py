@@ -6,6 +6,7 @@ explicit `now` values (seconds on a made-up clock), never by sleeping.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,7 @@ import pytest
 from sim_ctrl.errors import BadStoreUrlError, StoreError
 from sim_ctrl.jobs.model import Claim, Failure, Job, JobParams, JobState, TemplateParameter
 from sim_ctrl.store.base import DuplicateJobError, JobStore, open_store
-from sim_ctrl.store.mongo import MongoJobStore
+from sim_ctrl.store.mongo import SUMMARY_FIELD, MongoJobStore
 from sim_ctrl.store.sqlite import SqliteJobStore
 
 LEASE = 60.0
@@ -752,7 +753,63 @@ def _drop_summaries(store: JobStore) -> None:
             conn.execute("DELETE FROM summaries")
     else:
         assert isinstance(store, MongoJobStore)
-        store._reports.update_many({}, {"$unset": {"summary": ""}})
+        store._reports.update_many({}, {"$unset": {f"report.{SUMMARY_FIELD}": ""}})
+
+
+def _replace_report_behind_the_store(store: JobStore, name: str, report: Any) -> None:
+    """Write a job's report as someone editing the database would (not through the store)."""
+    if isinstance(store, SqliteJobStore):
+        with store._write("test") as conn:
+            conn.execute("UPDATE reports SET report = ? WHERE name = ?", (json.dumps(report), name))
+    else:
+        assert isinstance(store, MongoJobStore)
+        store._reports.update_one({"name": name}, {"$set": {"report": report}})
+
+
+def _delete_report_behind_the_store(store: JobStore, name: str) -> None:
+    if isinstance(store, SqliteJobStore):
+        with store._write("test") as conn:
+            conn.execute("DELETE FROM reports WHERE name = ?", (name,))
+    else:
+        assert isinstance(store, MongoJobStore)
+        store._reports.delete_one({"name": name})
+
+
+def test_a_report_replaced_behind_the_store_is_summarised_again(
+    store: JobStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sim_ctrl.store.records import UNREADABLE_REPORT
+    from sim_ctrl.store.summary import summarize
+
+    store.add_jobs([make_job("a"), make_job("b"), make_job("c")])
+    for name in "abc":
+        got = claim(store, T0)
+        assert got is not None
+        store.complete(name, got.token, small_report(cyan=40), now=T0 + 1)
+    assert {n: s["total-points"] for n, s in store.summaries("T").items()} == {
+        n: [40, 5] for n in "abc"
+    }
+    _replace_report_behind_the_store(store, "a", small_report(cyan=90))
+    _replace_report_behind_the_store(store, "b", "not an object")
+    summaries = store.summaries("T")
+    assert summaries["a"] == summarize(small_report(cyan=90))  # not the stale one
+    assert UNREADABLE_REPORT in summaries["b"]  # the unreadable-report stand-in
+    assert summaries["c"]["total-points"] == [40, 5]
+    assert store.report("a") == small_report(cyan=90)
+    assert store.summaries("T", brief=True)["a"]["total-points"] == [90, 5]
+    _delete_report_behind_the_store(store, "c")
+    assert "c" not in store.summaries("T")
+
+    read: list[str] = []
+    report_of = store.report
+
+    def counted(name: str) -> Any:
+        read.append(name)
+        return report_of(name)
+
+    monkeypatch.setattr(store, "report", counted)
+    assert store.summaries("T")["a"]["total-points"] == [90, 5]
+    assert "a" not in read  # its new summary was stored
 
 
 def test_missing_summaries_are_computed_from_the_report_and_stored(
@@ -806,6 +863,28 @@ def test_an_sqlite_report_changed_behind_the_store_loses_its_summary(tmp_path: P
     summaries = store.summaries("T")
     assert "not JSON" in str(summaries["a"])  # the store's unreadable-report stand-in
     assert summaries["b"]["total-points"] == [40, 5]
+    store.close()
+
+
+def test_a_mongo_summary_beside_the_report_is_recomputed_and_moved_inside() -> None:
+    from sim_ctrl.store.summary import summarize
+
+    store = MongoJobStore.from_url("mongomock://")
+    store.add_jobs([make_job("a")])
+    got = claim(store, T0)
+    assert got is not None
+    store.complete("a", got.token, small_report(), now=T0 + 1)
+    # the layout of stores before: the summary beside the report (here a stale one)
+    stale = summarize(small_report(cyan=1))
+    store._reports.update_one(
+        {"name": "a"},
+        {"$set": {"report": small_report(), "summary": stale}},
+    )
+    assert store.summaries("T")["a"] == summarize(small_report())
+    doc = store._reports.find_one({"name": "a"})
+    assert doc is not None and "summary" not in doc
+    assert doc["report"][SUMMARY_FIELD] == summarize(small_report())
+    assert store.report("a") == small_report()
     store.close()
 
 

@@ -7,10 +7,17 @@ module that imports pymongo or mongomock (DESIGN: one module per heavy client).
 
 Collections: `jobs` (one document per job, `Job.to_doc()`, unique on name),
 `reports` (one per completed job, unique on name, tagged with the claim
-token that completed it, with the report's small `summary` beside it, which
-print-results reads without the report), `counters` (the last job
-number per tournament) and `store` (one document: the store's identity, a
-random id drawn when the database was first used).
+token that completed it), `counters` (the last job number per tournament)
+and `store` (one document: the store's identity, a random id drawn when the
+database was first used). The report's small summary, which print-results
+reads without the report, is kept inside the stored report object under
+`SUMMARY_FIELD` (taken out again when the report is read): whatever replaces
+the report behind the store (`$set` of `report`, a `replace_one`) replaces or
+drops its summary with it, and the next read summarises the report as it is
+then — as the SQLite store's triggers do. (A `$set` of one field *inside* a
+report keeps the summary: MongoDB has no triggers.) A summary beside the
+report, as stores before this layout kept it, is recomputed once and moved
+inside.
 
 A database dropped while a runner uses it (by hand, or a MongoDB whose
 volume was lost and started empty) would be recreated silently by the next
@@ -64,7 +71,7 @@ from sim_ctrl.store.records import (
     JobState,
     read_report,
 )
-from sim_ctrl.store.summary import DETAILS, summarize
+from sim_ctrl.store.summary import BRIEF, summarize
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +85,17 @@ DEFAULT_DATABASE = "sim_ctrl"
 _NO_ID = {"_id": False}
 IDENTITY = "identity"
 """`_id` of the store's identity document in the `store` collection."""
+SUMMARY_FIELD = "sim_ctrl:summary"
+"""The key of a stored report object under which its summary is kept (never a
+report field: a game report's keys are lower-case words and dashes)."""
+
+
+def _report_of(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """The stored report of a `reports` document, without its summary."""
+    value = doc["report"]
+    if isinstance(value, dict) and SUMMARY_FIELD in value:
+        value = {k: v for k, v in value.items() if k != SUMMARY_FIELD}
+    return read_report(value)
 
 
 def _json(value: Any) -> Any:
@@ -306,42 +324,46 @@ class MongoJobStore(JobStore):
             doc = self._reports.find_one({"name": name}, _NO_ID) if tokens else None
         if doc is None or doc["token"] != tokens.get(name):
             return None
-        return read_report(doc["report"])
+        return _report_of(doc)
 
     def reports(self, tournament: str) -> dict[str, dict[str, Any]]:
         with self._errors("read"):
             tokens = self._completed_tokens({"tournament": tournament})
             docs = list(self._reports.find({"tournament": tournament}, _NO_ID).sort("name", 1))
         return {
-            doc["name"]: read_report(doc["report"])
-            for doc in docs
-            if tokens.get(doc["name"]) == doc["token"]
+            doc["name"]: _report_of(doc) for doc in docs if tokens.get(doc["name"]) == doc["token"]
         }
 
     def _stored_summaries(self, tournament: str, brief: bool = False) -> dict[str, tuple[str, Any]]:
         with self._errors("read"):
             tokens = self._completed_tokens({"tournament": tournament})
+            inside = f"report.{SUMMARY_FIELD}"
+            fields = [f"{inside}.{key}" for key in BRIEF] if brief else [inside]
             docs = list(
                 self._reports.find(
                     {"tournament": tournament},
-                    {
-                        "_id": False,
-                        "report": False,
-                        **({f"summary.{key}": False for key in DETAILS} if brief else {}),
-                    },
+                    {"_id": False, "name": True, "token": True, **dict.fromkeys(fields, True)},
                 ).sort("name", 1)
             )
-        return {
-            doc["name"]: (doc["token"], doc.get("summary"))
-            for doc in docs
-            if tokens.get(doc["name"]) == doc["token"]
-        }
+        result = {}
+        for doc in docs:
+            if tokens.get(doc["name"]) != doc["token"]:
+                continue
+            report = doc.get("report")
+            summary = report.get(SUMMARY_FIELD) if isinstance(report, dict) else None
+            result[doc["name"]] = (doc["token"], summary)
+        return result
 
     def _save_summaries(self, summaries: Mapping[str, tuple[str, dict[str, Any]]]) -> None:
         with self._errors("store report summaries in"):
             for name, (token, summary) in summaries.items():
+                # only into a report object (a report stored as text keeps none)
                 self._reports.update_one(
-                    {"name": name, "token": token}, {"$set": {"summary": _json(summary)}}
+                    {"name": name, "token": token, "report": {"$type": "object"}},
+                    {
+                        "$set": {f"report.{SUMMARY_FIELD}": _json(summary)},
+                        "$unset": {"summary": ""},
+                    },
                 )
 
     # ---- the queue -----------------------------------------------------------
@@ -472,8 +494,7 @@ class MongoJobStore(JobStore):
                 "tournament": job["tournament"],
                 "token": token,
                 "stored_at": now,
-                "report": stored,
-                "summary": _json(summarize(report)),
+                "report": {**stored, SUMMARY_FIELD: _json(summarize(report))},
             }
             try:
                 # replace, not insert: a report left by an interrupted requeue goes.

@@ -35,6 +35,8 @@ COPIED = ("seed", "teams", "total-points", "game-points", "winner", "overtime", 
 COLOURS = ("CYAN", "MAGENTA")
 DETAILS = ("points", "orders", "deliveries")
 """The per-entry fields, left out of `JobStore.summaries(..., brief=True)`."""
+BRIEF = ("summary-version", *COPIED, UNREADABLE_REPORT, "agents", "not-an-object")
+"""Every other field a summary may have (what `brief=True` gives)."""
 
 
 def summarize(report: Any) -> dict[str, Any]:
