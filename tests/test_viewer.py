@@ -193,7 +193,10 @@ def test_the_live_relay_follows_a_refbox_and_serves_the_replay() -> None:
             page = get(base + "/").decode()
             assert 'data-mode="live"' in page and embedded(page)["teams"] == ["A", ""]
             box.agent("greedy", CYAN)
-            relay._connection.call("start_game")  # type: ignore[union-attr]
+            connection = relay._connection
+            assert connection is not None
+            wait_until(lambda: "CYAN:central" in connection.call("status")["connected"])
+            connection.call("start_game")
             runner_thread = threading.Thread(target=relay.run, daemon=True)
             runner_thread.start()
             assert relay.done.wait(30.0), "the game did not end"

@@ -259,7 +259,7 @@ def test_the_live_page_draws_machines_and_robots_while_a_realtime_game_runs(
 
     import numpy as np
     from matplotlib import image
-    from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, running_refbox
+    from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, running_refbox, wait_until
 
     from sim_ctrl.viewer.live import LiveRelay, make_server
 
@@ -281,7 +281,10 @@ def test_the_live_page_draws_machines_and_robots_while_a_realtime_game_runs(
             box.agent("greedy", MAGENTA)
             page.goto(f"http://127.0.0.1:{server.server_address[1]}/")
             page.wait_for_selector("#app[data-ready=true]")
-            relay._connection.call("start_game")  # type: ignore[union-attr]
+            connection = relay._connection
+            assert connection is not None
+            wait_until(lambda: len(connection.call("status")["connected"]) == 2)
+            connection.call("start_game")
             threading.Thread(target=relay.run, daemon=True).start()
             page.wait_for_function(
                 "document.querySelectorAll('.machine').length === 12"
