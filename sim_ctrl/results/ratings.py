@@ -21,7 +21,8 @@ full data and all bootstrap resamples at once.
 
 Uncertainty: a nonparametric bootstrap (resampling whole games with
 replacement, seeded by `RATING_BOOTSTRAP_SEED`, `RATING_BOOTSTRAP_SAMPLES`
-times) gives 95 % percentile intervals of each rating, the range of ranks
+times; drawn as the multinomial outcome counts per pair such a resample has)
+gives 95 % percentile intervals of each rating, the range of ranks
 each team holds in 95 % of resamples, and how often the leader stays ahead
 of the second ("can the top two be told apart").
 
@@ -36,11 +37,18 @@ Called by `sim_ctrl.cli.results` (print-results) and `sim_ctrl.results.plots`.
 from __future__ import annotations
 
 import math
+import os
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
+
+# The fit's matrices are small (1,000 resamples x a few hundred cells): OpenBLAS's
+# worker threads only wait for each other, worst on a busy machine (measured at
+# load 11 on 2 cores: the Hessian's product 30 ms with its threads, 5 ms without).
+# Effective only when numpy is not imported yet (print-results imports it here).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
@@ -240,10 +248,13 @@ class _Pairs:
         return out
 
     @cached_property
-    def scatter_pairs(self) -> np.ndarray:
-        """(pairs·3·3) x (teams+1)²: where each pair's local 3x3 Hessian entry goes."""
-        one = self.scatter  # pairs x 3 x (teams+1)
-        both = one[:, :, None, :, None] * one[:, None, :, None, :]
+    def scatter_terms(self) -> np.ndarray:
+        """(pairs·3·3) x (teams+1)²: where each pair's 3x3 curvature in its terms
+        (θa, θb, κ + (θa+θb)/2) goes in the Hessian: Mᵀ·q·M scattered, q's entry
+        (i, j) weighted by M's rows i and j (so no 3x3 products per resample)."""
+        one = self.scatter  # pairs x 3 x (teams+1): the local parameters
+        rows = np.einsum("ik,pkx->pix", _M, one)  # pairs x 3 x (teams+1): M's rows
+        both = rows[:, :, None, :, None] * rows[:, None, :, None, :]
         return both.reshape(len(self.a) * 9, (self.teams + 1) ** 2)
 
 
@@ -301,9 +312,10 @@ def _objective(
         return prior - loglik, grad, None
     # Hessian of N·logsumexp(M·y): N·Mᵀ(diag p - p pᵀ)M, per pair, scattered
     p = np.moveaxis(prob, 0, -1)  # sets x pairs x 3
-    cov = (p[..., :, None] * (np.eye(3) - p[..., None, :])) * total[..., None, None]
-    mixed = _M.T @ cov @ _M
-    hess = (mixed.reshape(sets, -1) @ pairs.scatter_pairs).reshape(sets, n + 1, n + 1)
+    weighted = total[..., None] * p
+    q = weighted[..., :, None] * -p[..., None, :]  # -N p pᵀ ...
+    q[..., _DIAGONAL, _DIAGONAL] += weighted  # ... + N diag p
+    hess = (q.reshape(sets, -1) @ pairs.scatter_terms).reshape(sets, n + 1, n + 1)
     hess += np.diag(weights)
     return prior - loglik, grad, hess
 
@@ -311,6 +323,7 @@ def _objective(
 _DRAW_PRIOR = 1e-4
 """Prior weight on log ν: without draws ν stays finite (~1e-4), and any draw outweighs it."""
 _M = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.5, 0.5, 1.0]])
+_DIAGONAL = np.arange(3)
 
 
 def _fit(pairs: _Pairs, counts: np.ndarray, start: np.ndarray | None = None) -> np.ndarray:
@@ -418,9 +431,11 @@ def _bootstrap(pairs: _Pairs, best: np.ndarray, samples: int, seed: int) -> np.n
         return np.empty((0, pairs.teams))
     rng = np.random.default_rng(seed)
     n_games, cells = len(pairs.codes), 3 * len(pairs.a)
-    drawn = pairs.codes[rng.integers(0, n_games, (samples, n_games))]
-    offsets = (np.arange(samples) * cells)[:, None]
-    counts = np.bincount((drawn + offsets).ravel(), minlength=samples * cells)
+    # Resampling n games with replacement gives each (pair, outcome) cell a count
+    # that is multinomial(n, observed share): drawn as such, not game by game
+    # (the same distribution; 1,000 x cells numbers instead of 1,000 x n).
+    observed = np.bincount(pairs.codes, minlength=cells) / n_games
+    counts = rng.multinomial(n_games, observed, size=samples)
     fitted = _fit(pairs, counts.reshape(samples, -1, 3), np.tile(best, (samples, 1)))
     return fitted[:, : pairs.teams]
 

@@ -335,6 +335,7 @@ def standings(
     teams: Iterable[str] | None = None,
     *,
     problems: Mapping[str, str] | None = None,
+    checked: bool = False,
 ) -> list[TeamStanding]:
     """The standings of the teams in `jobs`, best first (see the module docstring).
 
@@ -343,7 +344,8 @@ def standings(
         reports: reports by job name; only those of completed jobs are read.
         teams: only these teams' lines (None: every participating team).
         problems: reports known to be unusable, by job name (e.g. from
-            `report_problems(..., full=True)`); `result_problem` runs anyway.
+            `report_problems(..., full=True)`); `result_problem` runs anyway,
+            unless `checked`: `problems` is `report_problems` of these jobs.
 
     Raises:
         ValueError: a team in `teams` plays in none of `jobs`.
@@ -358,7 +360,7 @@ def standings(
         if not lines:
             continue
         report: Any = reports.get(job.name)
-        counted = _counted(job, report, problems)
+        counted = _counted(job, report, problems, checked)
         for index, line in lines:
             if counted:
                 _add_game(line, report, index, solo=not (job.team_cyan and job.team_magenta))
@@ -411,6 +413,7 @@ def game_rows(
     teams: Iterable[str] | None = None,
     *,
     problems: Mapping[str, str] | None = None,
+    checked: bool = False,
 ) -> list[GameRow]:
     """One row per job (in the order given: the store sorts by name), every state.
 
@@ -419,24 +422,25 @@ def game_rows(
         reports: reports by job name.
         teams: only games in which one of these teams plays.
         problems: reports known to be unusable, by job name (e.g. from
-            `report_problems(..., full=True)`); `result_problem` runs anyway.
+            `report_problems(..., full=True)`); `result_problem` runs anyway,
+            unless `checked`: `problems` is `report_problems` of these jobs.
     """
     problems = problems or {}
-    return [_row(job, reports.get(job.name), problems) for job in select_jobs(jobs, teams)]
+    return [_row(job, reports.get(job.name), problems, checked) for job in select_jobs(jobs, teams)]
 
 
-def _counted(job: Job, report: Any, problems: Mapping[str, str]) -> bool:
+def _counted(job: Job, report: Any, problems: Mapping[str, str], checked: bool) -> bool:
     return (
         job.status is JobState.COMPLETED
         and job.name not in problems
-        and result_problem(job, report) is None
+        and (checked or result_problem(job, report) is None)
     )
 
 
-def _row(job: Job, report: Any, problems: Mapping[str, str]) -> GameRow:
+def _row(job: Job, report: Any, problems: Mapping[str, str], checked: bool) -> GameRow:
     problem = ""
     if job.status is JobState.COMPLETED:
-        problem = problems.get(job.name) or result_problem(job, report) or ""
+        problem = problems.get(job.name) or ("" if checked else result_problem(job, report)) or ""
     row = GameRow(
         job=job.name,
         cyan=job.team_cyan,
@@ -505,10 +509,10 @@ def collect(
     """
     teams = None if teams is None else list(teams)
     selected = select_jobs(jobs, teams)
-    problems = report_problems(selected, reports, full=full)
+    problems = report_problems(selected, reports, full=full)  # each report checked once
     return Results(
-        standings=standings(jobs, reports, teams, problems=problems),
-        games=game_rows(selected, reports, problems=problems),
+        standings=standings(jobs, reports, teams, problems=problems, checked=True),
+        games=game_rows(selected, reports, problems=problems, checked=True),
         counts=count_states(selected),
         problems=problems,
     )
