@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import platformdirs
-
 ENV_DB = "SIM_CTRL_DB"
 ENV_TEMPLATES = "SIM_CTRL_TEMPLATES"
 ENV_BACKEND = "SIM_CTRL_BACKEND"
@@ -74,6 +72,8 @@ point gap means 10:1 odds of a win against a loss)."""
 
 def default_db_url() -> str:
     """The embedded default store: an SQLite file in the user's data directory."""
+    import platformdirs  # not at import: every game process imports this module
+
     return f"sqlite:///{Path(platformdirs.user_data_dir('sim_ctrl')) / 'jobs.sqlite'}"
 
 
@@ -84,6 +84,8 @@ def default_templates_dir() -> Path:
 
 
 def default_logs_dir() -> Path:
+    import platformdirs
+
     return Path(platformdirs.user_data_dir("sim_ctrl")) / "logs"
 
 

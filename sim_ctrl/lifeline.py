@@ -27,7 +27,6 @@ import contextlib
 import functools
 import logging
 import os
-import shutil
 import signal
 import sys
 import threading
@@ -157,6 +156,8 @@ def sweep_workdirs(parent: Path, prefix: str) -> list[Path]:
             continue
         if runner_alive(owner):
             continue
+        import shutil  # the runner's side only; game processes import this module too
+
         shutil.rmtree(folder, ignore_errors=True)
         if not folder.exists():
             removed.append(folder)

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-import yaml
 
 from sim_ctrl.cli.app import command_app, documented, run
 from sim_ctrl.cli.options import (
@@ -251,7 +250,11 @@ def refbox(
     except ValueError as error:
         typer.echo(f"rcll-refbox: {error}", err=True)
         raise typer.Exit(2) from error
-    except yaml.YAMLError as error:
+    except Exception as error:
+        # yaml is imported only to read a --config file: without it, no YAMLError.
+        yaml = sys.modules.get("yaml")
+        if yaml is None or not isinstance(error, yaml.YAMLError):
+            raise
         typer.echo(f"rcll-refbox: {yaml_error_line(config, error)}", err=True)
         raise typer.Exit(2) from error
     if server.control_key_drawn:
