@@ -32,13 +32,14 @@ def console_scripts() -> dict[str, str]:
 
 
 def script_app(name: str, target: str) -> typer.Typer:
-    """The typer app a console script runs: the module's Typer named `name`."""
+    """The typer app a console script runs: the module's Typer named `name` (a game's
+    commands make theirs on first use, from a module `__getattr__`: sim_ctrl.cli.base)."""
     module = importlib.import_module(target.split(":")[0])
     if name == "sim-ctrl":
         return sim_ctrl_app
     apps = [
         value
-        for value in vars(module).values()
+        for value in (getattr(module, attribute) for attribute in dir(module))
         if isinstance(value, typer.Typer) and value.info.name == name
     ]
     assert len(apps) == 1, (

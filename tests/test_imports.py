@@ -9,8 +9,10 @@ Measure with `python -X importtime -c "import sim_ctrl.cli.refbox"`.
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -40,3 +42,52 @@ def test_game_processes_do_not_import_heavy_modules(module: str) -> None:
 def test_game_processes_do_not_import_what_only_a_config_needs(module: str) -> None:
     loaded = loaded_by(module, GAME_ONLY)
     assert loaded == [], f"importing {module} loads {', '.join(loaded)}: import them lazily"
+
+
+# ---- what the processes of a game import, as they run ---------------------------------
+BIN = Path(sys.executable).parent
+GAME_TIMEOUT = 60.0
+"""Wall seconds the game of the test below may take (it takes about one)."""
+NEVER_IN_A_GAME = ("typer", *HEAVY, *GAME_ONLY)
+"""typer builds a command's help and words its usage errors; a game's plain command
+lines take sim_ctrl.cli.fastpath and never import it (about 25 ms of CPU a process)."""
+
+
+def top_level_imports(importtime: str) -> set[str]:
+    """The top-level modules in a `python -X importtime` log."""
+    return {
+        line.rsplit("|", 1)[1].strip().split(".")[0]
+        for line in importtime.splitlines()
+        if line.startswith("import time:") and "|" in line
+    }
+
+
+def test_a_games_processes_import_neither_typer_nor_heavy_modules(tmp_path: Path) -> None:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = str(probe.getsockname()[1])
+    python = [sys.executable, "-X", "importtime"]
+    refbox = [*python, str(BIN / "rcll-refbox"), "--team-cyan", "A", "--key-cyan", "ka"]
+    refbox += ["--seed", "1", "--port", port, "--start", "manual", "--control-key", "kc"]
+    refbox += ["--rule", "production_time=60", "--report", str(tmp_path / "report.json")]
+    agent = [*python, str(BIN / "rcll-agent"), "idle", "--team-cyan", "A", "--key", "ka"]
+    agent += ["--port", port, "--connect-timeout", "30"]
+    controller = [*python, str(BIN / "run-game"), "--port", port, "--key", "kc"]
+    controller += ["--connect-timeout", "30", "--start-timeout", "30"]
+    processes = [
+        subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for c in (refbox, agent, controller)
+    ]
+    try:
+        outputs = [p.communicate(timeout=GAME_TIMEOUT) for p in processes]
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
+                process.communicate()
+    for name, process, (_, err) in zip(
+        ("rcll-refbox", "rcll-agent", "run-game"), processes, outputs, strict=True
+    ):
+        assert process.returncode == 0, f"{name}: {err[-2000:]}"
+        loaded = sorted(top_level_imports(err) & set(NEVER_IN_A_GAME))
+        assert loaded == [], f"{name} imported {', '.join(loaded)} in a game: import lazily"

@@ -9,13 +9,18 @@ refused (wrong team, colour or key).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
-
-import typer
+from typing import Annotated, Any
 
 from sim_ctrl.agents import AGENTS, make_agent
-from sim_ctrl.cli.app import command_app, documented, run, say
-from sim_ctrl.cli.options import waiting_notice
+from sim_ctrl.cli.base import (
+    documented,
+    echo,
+    run_script,
+    say,
+    script_app,
+    typer,
+    waiting_notice,
+)
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import ProtocolError, run_agent
 from sim_ctrl.refbox.settings import DEFAULT_KEY, DEFAULT_PORT
@@ -144,10 +149,10 @@ def agent(
             on_wait=waiting_notice("rcll-agent", host, port, connect_timeout),
         )
     except ProtocolError as error:
-        typer.echo(f"rcll-agent: the refbox refused us: {error.message}", err=True)
+        echo(f"rcll-agent: the refbox refused us: {error.message}", err=True)
         raise typer.Exit(EXIT_REFUSED) from error
     except OSError as error:
-        typer.echo(f"rcll-agent: cannot reach the refbox at {host}:{port}: {error}", err=True)
+        echo(f"rcll-agent: cannot reach the refbox at {host}:{port}: {error}", err=True)
         raise typer.Exit(EXIT_UNREACHABLE) from error
     say(
         f"rcll-agent {name} ({team}, {color}): game over at {summary.last_game_time:.0f} s, "
@@ -177,9 +182,17 @@ def _team_and_color(
     return team, color.upper()
 
 
-agent_app = command_app(agent, "rcll-agent")
+def __getattr__(name: str) -> Any:
+    """`agent_app`, the console script's typer app, made on first use."""
+    if name == "agent_app":
+        return script_app(agent, "rcll-agent")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return [*globals(), "agent_app"]
 
 
 def main() -> None:
     """Console script `rcll-agent`."""
-    run(agent_app, "rcll-agent")
+    run_script(agent, "rcll-agent")

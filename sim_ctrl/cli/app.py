@@ -8,6 +8,11 @@ makes the console script's app of one command, and `App.command` (the
 `--version` and `--quiet`, and with the function's epilog. Called by every module of
 `sim_ctrl.cli`; `tests/test_cli_help.py` walks every command's help.
 
+What needs no typer (`documented`, `say`, `quiet`) is defined in
+`sim_ctrl.cli.base` and re-exported here: a game's processes (rcll-refbox,
+run-game, rcll-agent) import that module, never this one, unless typer has
+to build their command (`--help`, an unusual command line, an error).
+
 Help texts follow one convention: defaults as `[default: X]`, environment
 variables as `[env var: NAME]` (both printed by typer/click from the option),
 choices as `[a|b]`.
@@ -18,7 +23,7 @@ from __future__ import annotations
 import functools
 import logging
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Annotated, Any, TypeVar
 
 import typer
@@ -26,38 +31,43 @@ from typer._click.exceptions import UsageError  # typer 0.29 vendors click (pinn
 from typer.core import TyperCommand
 
 from sim_ctrl import __version__
+from sim_ctrl.cli.base import (
+    EXAMPLES_TEXT,
+    EXIT_TEXT,
+    documented,
+    epilog_of,
+    quiet,
+    say,
+    set_quiet,
+)
+
+__all__ = [
+    "CONTEXT_SETTINGS",
+    "EXAMPLES_TEXT",
+    "EXIT_TEXT",
+    "App",
+    "Command",
+    "OneLineUsageError",
+    "command_app",
+    "documented",
+    "epilog_of",
+    "new_app",
+    "quiet",
+    "run",
+    "say",
+    "show_version",
+]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 CONTEXT_SETTINGS: dict[str, Any] = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
-EXIT_TEXT = "Exit codes:"
-EXAMPLES_TEXT = "Examples:"
-
-_quiet = False
-
-
-def quiet() -> bool:
-    """Whether this invocation runs with --quiet (only results and errors)."""
-    return _quiet
-
-
-def say(text: str, *, err: bool = False) -> None:
-    """Print an informational line, unless --quiet."""
-    if not _quiet:
-        typer.echo(text, err=err)
-
-
-def _loud_again() -> None:
-    global _quiet
-    _quiet = False
 
 
 def _set_quiet(ctx: typer.Context, value: bool) -> bool:
     """The --quiet callback: `say` prints nothing and logging shows errors only,
     until the command ends (in-process callers, e.g. tests, get their level back)."""
-    global _quiet
-    _quiet = bool(value)
-    ctx.call_on_close(_loud_again)  # an in-process caller's next command is not quiet
+    set_quiet(bool(value))
+    ctx.call_on_close(lambda: set_quiet(False))  # an in-process caller's next command is loud
     if value:
         root = logging.getLogger()
         previous = root.level
@@ -143,27 +153,6 @@ class Command(TyperCommand):
             raise
         except UsageError as error:
             raise OneLineUsageError(error, ctx.command_path) from error
-
-
-def documented(
-    exit_codes: dict[int, str], examples: Sequence[str], notes: str = ""
-) -> Callable[[F], F]:
-    """Attach the help epilog (exit codes, examples, optional notes) to a command function."""
-
-    def attach(function: F) -> F:
-        lines = ["\b", EXIT_TEXT]
-        lines += [f"  {code:<3} {text}" for code, text in sorted(exit_codes.items())]
-        lines += ["", "\b", EXAMPLES_TEXT, *(f"  {example}" for example in examples)]
-        if notes:
-            lines += ["", notes]
-        function.__sim_ctrl_epilog__ = "\n".join(lines)  # type: ignore[attr-defined]
-        return function
-
-    return attach
-
-
-def epilog_of(function: Callable[..., Any]) -> str | None:
-    return getattr(function, "__sim_ctrl_epilog__", None)
 
 
 class App(typer.Typer):

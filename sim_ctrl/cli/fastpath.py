@@ -11,7 +11,16 @@ calls the function. Whenever anything else is on the command line (`-h`,
 `--version`, `--quiet`, an unknown option, a value that does not convert, a
 repeated option, shell completion) or in the signature, it returns False
 without running anything, and typer handles it as always. Called by
-`sim_ctrl.cli.app.run`.
+`sim_ctrl.cli.base.run_script` (rcll-refbox, run-game, rcll-agent) and
+`sim_ctrl.cli.app.run` (the other one-command scripts).
+
+It does not import typer: a game's processes never do (see
+`sim_ctrl.cli.base`). The parameters are read from the command function's
+annotations (strings, as every module of sim_ctrl.cli has `from __future__
+import annotations`), evaluated with `_Describe` standing in for the module's
+`typer`: `typer.Option(...)` and `typer.Argument(...)` then give what they
+were called with. Anything else typer-specific in an annotation (a Context,
+a file type) fails to evaluate: not plain.
 """
 
 from __future__ import annotations
@@ -26,14 +35,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-import typer
-from typer.models import ArgumentInfo, OptionInfo
-
 _PLAIN_TYPES: dict[Any, Callable[[str], Any]] = {str: str, int: int, float: float, Path: Path}
 _COSMETIC = frozenset(
     {
-        "default",
-        "param_decls",
         "metavar",
         "envvar",
         "autocompletion",
@@ -46,7 +50,48 @@ _COSMETIC = frozenset(
         "rich_help_panel",
     }
 )
-"""ParameterInfo attributes that do not change how a value is parsed."""
+"""Settings of typer.Option/Argument that do not change how a value is parsed."""
+
+
+@dataclass(frozen=True)
+class _Declared:
+    """What an annotation's typer.Option(...) or typer.Argument(...) was called with."""
+
+    option: bool
+    positional: tuple[Any, ...]
+    settings: dict[str, Any]
+
+
+class _Describe:
+    """Stands for `typer` while `_params` evaluates a command's annotations."""
+
+    @staticmethod
+    def Option(*positional: Any, **settings: Any) -> _Declared:
+        return _Declared(True, positional, settings)
+
+    @staticmethod
+    def Argument(*positional: Any, **settings: Any) -> _Declared:
+        return _Declared(False, positional, settings)
+
+
+def _hints(function: Callable[..., Any]) -> dict[str, Any]:
+    """The function's annotations, evaluated with `_Describe` as `typer`.
+
+    It is put in the module's own namespace for the evaluation, since helpers
+    of that module called in an annotation (the refbox's `_opt`) look `typer`
+    up there; the module's `typer` is back when this returns.
+    """
+    namespace = function.__globals__
+    missing = object()
+    saved = namespace.get("typer", missing)
+    namespace["typer"] = _Describe
+    try:
+        return typing.get_type_hints(function, include_extras=True)
+    finally:
+        if saved is missing:
+            del namespace["typer"]
+        else:
+            namespace["typer"] = saved
 
 
 @dataclass(frozen=True)
@@ -78,30 +123,33 @@ def _plain_type(annotation: Any) -> Callable[[str], Any] | None:
 def _params(function: Callable[..., Any]) -> list[_Param] | None:
     """The parameters, if every one is plain; None otherwise."""
     try:
-        hints = typing.get_type_hints(inspect.unwrap(function), include_extras=True)
-        signature = inspect.signature(function)
-    except (NameError, TypeError, ValueError):
+        target = inspect.unwrap(function)
+        hints = _hints(target)
+        signature = inspect.signature(target)
+    except Exception:  # anything typer-specific (or wrong) in an annotation: typer's job
         return None
-    fresh = {OptionInfo: vars(typer.Option()), ArgumentInfo: vars(typer.Argument())}
     params = []
     for name, parameter in signature.parameters.items():
         annotation = hints.get(name)
         if typing.get_origin(annotation) is not Annotated:
             return None
         base, *extras = typing.get_args(annotation)
-        infos = [e for e in extras if isinstance(e, OptionInfo | ArgumentInfo)]
+        infos = [e for e in extras if isinstance(e, _Declared)]
         convert = _plain_type(base)
-        if len(infos) != 1 or convert is None:
+        if len(infos) != 1 or convert is None or len(infos) != len(extras):
             return None
         info = infos[0]
-        reference = fresh[type(info)]
-        if any(v != reference.get(k) for k, v in vars(info).items() if k not in _COSMETIC):
+        if set(info.settings) - _COSMETIC:
             return None  # a callback, a range, a file check...: typer's job
-        option = isinstance(info, OptionInfo)
-        names = tuple(info.param_decls or ()) or (f"--{name.replace('_', '-')}",)
-        if option and any(not n.startswith("-") or "/" in n for n in names):
+        option = info.option
+        if not option and info.positional:
+            return None  # an Argument's default given as typer.Argument(value)
+        names = tuple(info.positional) or (f"--{name.replace('_', '-')}",)
+        if option and any(
+            not isinstance(n, str) or not n.startswith("-") or "/" in n for n in names
+        ):
             return None
-        envvar = info.envvar
+        envvar = info.settings.get("envvar")
         envvars = (envvar,) if isinstance(envvar, str) else tuple(envvar or ())
         required = parameter.default is inspect.Parameter.empty
         multiple = convert is list
@@ -175,12 +223,13 @@ def run_plain(function: Callable[..., Any], argv: list[str]) -> bool:
         return False
     try:
         function(**kwargs)
-    except typer.Exit as done:
-        sys.exit(done.exit_code)
-    except typer.Abort:
-        typer.echo("Aborted!", err=True)
-        sys.exit(1)
     except Exception as error:
+        typer = sys.modules.get("typer")  # a typer error means the command imported typer
+        if typer is not None and isinstance(error, typer.Exit):
+            sys.exit(error.exit_code)
+        if typer is not None and isinstance(error, typer.Abort):
+            print("Aborted!", file=sys.stderr, flush=True)
+            sys.exit(1)
         if any(kind.__name__ == "UsageError" for kind in type(error).__mro__):
             # A bad parameter the command found itself (commands check their
             # parameters before doing anything): typer runs it again and words

@@ -18,13 +18,15 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any
 
-import typer
-
-from sim_ctrl.cli.app import command_app, documented, run
-from sim_ctrl.cli.options import (
-    RulesOption,
+from sim_ctrl.cli.base import (
+    RULE_OPTION,
     check_output_file,
+    documented,
+    echo,
     parse_rules,
+    run_script,
+    script_app,
+    typer,
     write_report_file,
     yaml_error_line,
 )
@@ -202,7 +204,7 @@ def refbox(
         Path | None,
         typer.Option(help="YAML file with settings (flags and env vars win).", show_default=False),
     ] = None,
-    rule: RulesOption = None,
+    rule: Annotated[list[str] | None, typer.Option("--rule", **RULE_OPTION)] = None,
 ) -> None:
     """Run one game as a referee box that agents drive over TCP."""
     watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
@@ -248,23 +250,21 @@ def refbox(
             settings = dataclasses.replace(settings, rules={**settings.rules, **overrides})
         server = RefboxServer(settings)
     except ValueError as error:
-        typer.echo(f"rcll-refbox: {error}", err=True)
+        echo(f"rcll-refbox: {error}", err=True)
         raise typer.Exit(2) from error
     except Exception as error:
         # yaml is imported only to read a --config file: without it, no YAMLError.
         yaml = sys.modules.get("yaml")
         if yaml is None or not isinstance(error, yaml.YAMLError):
             raise
-        typer.echo(f"rcll-refbox: {yaml_error_line(config, error)}", err=True)
+        echo(f"rcll-refbox: {yaml_error_line(config, error)}", err=True)
         raise typer.Exit(2) from error
     if server.control_key_drawn:
         _tell_control_key(server.control_key, settings.control_key_file)
     try:
         result = asyncio.run(server.run())
     except OSError as error:
-        typer.echo(
-            f"rcll-refbox: cannot listen on {settings.host}:{settings.port}: {error}", err=True
-        )
+        echo(f"rcll-refbox: cannot listen on {settings.host}:{settings.port}: {error}", err=True)
         raise typer.Exit(1) from error
     line = json.dumps(result, separators=(",", ":"))
     sys.stdout.write(line + "\n")  # first: the report is never lost to a failed write
@@ -277,7 +277,7 @@ def _tell_control_key(key: str, path: str) -> None:
     """Hand the drawn controller key to whoever runs the controller: a file only
     its owner reads, or stderr."""
     if not path:
-        typer.echo(f"rcll-refbox: controller key (give it to run-game --key): {key}", err=True)
+        echo(f"rcll-refbox: controller key (give it to run-game --key): {key}", err=True)
         return
     try:
         descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -285,14 +285,22 @@ def _tell_control_key(key: str, path: str) -> None:
             file.write(key + "\n")
         os.chmod(path, 0o600)  # an existing file keeps its mode otherwise
     except OSError as error:
-        typer.echo(f"rcll-refbox: cannot write the controller key to {path}: {error}", err=True)
+        echo(f"rcll-refbox: cannot write the controller key to {path}: {error}", err=True)
         raise typer.Exit(2) from error
-    typer.echo(f"rcll-refbox: controller key written to {path}", err=True)
+    echo(f"rcll-refbox: controller key written to {path}", err=True)
 
 
-refbox_app = command_app(refbox, "rcll-refbox")
+def __getattr__(name: str) -> Any:
+    """`refbox_app`, the console script's typer app, made on first use."""
+    if name == "refbox_app":
+        return script_app(refbox, "rcll-refbox")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return [*globals(), "refbox_app"]
 
 
 def main() -> None:
     """Console script `rcll-refbox`."""
-    run(refbox_app, "rcll-refbox", logging.INFO)
+    run_script(refbox, "rcll-refbox", logging.INFO)

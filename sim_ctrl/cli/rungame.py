@@ -20,9 +20,7 @@ import sys
 import time
 from typing import Annotated, Any
 
-import typer
-
-from sim_ctrl.cli.app import command_app, documented, run
+from sim_ctrl.cli.base import documented, echo, run_script, script_app, typer
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import Connection, ProtocolError
 from sim_ctrl.refbox.settings import DEFAULT_PORT
@@ -72,7 +70,7 @@ def run_game(
     watch_runner()  # exit when the local backend's runner dies (sim_ctrl.lifeline)
 
     def fail(code: int, text: str) -> typer.Exit:
-        typer.echo(f"run-game: {text}", err=True)
+        echo(f"run-game: {text}", err=True)
         return typer.Exit(code)
 
     try:
@@ -90,7 +88,7 @@ def run_game(
         if status["missing"]:
             if not status["connected"]:
                 raise fail(EXIT_NOBODY, f"no agent connected within {start_timeout:g} s")
-            typer.echo(f"run-game: starting without {', '.join(status['missing'])}", err=True)
+            echo(f"run-game: starting without {', '.join(status['missing'])}", err=True)
         connection.call("start_game")
         deadline = time.monotonic() + game_timeout
         while True:
@@ -110,9 +108,17 @@ def run_game(
         connection.close()
 
 
-run_game_app = command_app(run_game, "run-game")
+def __getattr__(name: str) -> Any:
+    """`run_game_app`, the console script's typer app, made on first use."""
+    if name == "run_game_app":
+        return script_app(run_game, "run-game")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return [*globals(), "run_game_app"]
 
 
 def main() -> None:
     """Console script `run-game`."""
-    run(run_game_app, "run-game")
+    run_script(run_game, "run-game")
