@@ -60,24 +60,26 @@ def stats_line(name: str, values: list[float]) -> str:
     )
 
 
-def time_create(renderer: TemplateRenderer, teams: list[str], iterations: int) -> tuple[int, float]:
-    """Jobs created and wall seconds of create_tournament into a fresh store."""
+def time_create(
+    renderer: TemplateRenderer, teams: list[str], iterations: int
+) -> tuple[int, float, float]:
+    """Jobs created, wall and CPU seconds of create_tournament into a fresh store."""
     with tempfile.TemporaryDirectory(prefix="bench-create-") as folder:
         store = open_store(f"sqlite:///{Path(folder) / 'jobs.sqlite'}")
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         jobs = create_tournament(store, renderer, "Bench", teams, iterations, seed=1)
-        elapsed = time.perf_counter() - started
+        elapsed, cpu = time.perf_counter() - started, time.process_time() - cpu
         store.close()
-    return len(jobs), elapsed
+    return len(jobs), elapsed, cpu
 
 
 def create_only() -> int:
     renderer = TemplateRenderer(default_templates_dir())
     teams = ["greedy", "idle", "pddl"]
-    jobs, elapsed = time_create(renderer, teams, 634)
+    jobs, elapsed, cpu = time_create(renderer, teams, 634)
     print(
         f"create-tournament, {len(teams)} teams x 634 iterations: {jobs} jobs in {elapsed:.2f} s "
-        f"(goal <= {GOAL_CREATE_SECONDS:.0f} s)"
+        f"(goal <= {GOAL_CREATE_SECONDS:.0f} s), {cpu:.2f} CPU s"
     )
     with tempfile.TemporaryDirectory(prefix="bench-templates-") as folder:
         templates = Path(folder) / "templates"
@@ -88,10 +90,11 @@ def create_only() -> int:
             (templates / f"team-{team}.j2").write_text(fragment, encoding="utf-8")
         settled = time.time() - 5  # the team listing is kept once the folder is a second old
         os.utime(templates, (settled, settled))
-        pairings, seconds = time_create(TemplateRenderer(templates), many, 1)
+        pairings, seconds, cpu_seconds = time_create(TemplateRenderer(templates), many, 1)
     print(
         f"create-tournament, {len(many)} teams x 1 iteration: {pairings} jobs, all distinct "
-        f"pairings, in {seconds:.2f} s ({seconds / pairings * 1000:.2f} ms per pairing)"
+        f"pairings, in {seconds:.2f} s, {cpu_seconds:.2f} CPU s "
+        f"({cpu_seconds / pairings * 1000:.2f} CPU ms per pairing)"
     )
     met = elapsed <= GOAL_CREATE_SECONDS
     print(f"\nRESULT: goal {'met' if met else 'NOT met'}")
