@@ -37,7 +37,7 @@ from sim_ctrl.agents import make_agent
 from sim_ctrl.cli import refbox as refbox_cli
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.vocabulary import AgentStatus, Team
-from sim_ctrl.refbox import server as refbox_server
+from sim_ctrl.refbox import client as refbox_client
 from sim_ctrl.refbox.settings import RefboxSettings
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
@@ -645,8 +645,8 @@ def test_a_client_that_never_reads_is_dropped_and_the_game_ends(
     caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # 1 MiB instead of 16 MiB: the same rule, reached with less CPU.
-    monkeypatch.setattr(refbox_server, "MAX_WRITE_BUFFER", 1 << 20)
-    caplog.set_level(logging.WARNING, logger="sim_ctrl.refbox.server")
+    monkeypatch.setattr(refbox_client, "MAX_WRITE_BUFFER", 1 << 20)
+    caplog.set_level(logging.WARNING, logger="sim_ctrl.refbox")
     with running_refbox(rules=SHORT_GAME, step_timeout=1.0) as box:
         magenta = box.client(MAGENTA, autosync=True)
         deaf = box.raw_socket()  # neither reads nor syncs: each step waits for it until dropped

@@ -1,0 +1,331 @@
+"""The refbox's clock: lockstep rounds with the chess clock, or realtime.
+
+In lockstep (`_run_lockstep`) each game instant sends every team its news
+and a step (`_flush`), waits for the syncs of the clients due (at most
+`step_timeout`, at most what is left of each team's `wait_budget`: the
+chess clock), counts the steps skipped, marks a client that skipped
+`max_skipped_steps` in a row unresponsive (and its team TIMEOUT when all its
+clients are), applies the step's deferred requests in team order and moves
+on to the next instant. In realtime (`_run_realtime`) game time follows the
+wall clock times `time_scale`. A mixin of `sim_ctrl.refbox.server.RefboxServer`,
+which holds the state it uses.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from typing import TYPE_CHECKING, Any
+
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
+from sim_ctrl.protocol.wire import encode
+from sim_ctrl.refbox.client import Client, _end, _Round
+
+if TYPE_CHECKING:
+    from sim_ctrl.refbox.settings import RefboxSettings
+    from sim_ctrl.sim.game import Game
+
+log = logging.getLogger(__name__)
+
+STEP = "step"
+YIELD_SECONDS = 0.001
+"""Wall seconds a lockstep game with every team connected runs on at most
+without letting the event loop run (instants nobody is waited at: every
+client asleep, unresponsive or gone)."""
+LAST_SYNC_SECONDS = 0.5
+"""Wall seconds the refbox waits at most for the answers to the game's last step."""
+
+
+class Clock:
+    """The game's time, lockstep or realtime (mixed into RefboxServer)."""
+
+    if TYPE_CHECKING:
+        settings: RefboxSettings
+        game: Game
+        clients: list[Client]
+        _loop: asyncio.AbstractEventLoop | None
+        _t0: float
+        _wake: asyncio.Event
+        _clock_used: dict[Team, float]
+        _clock_spent_at: dict[Team, float]
+
+        def _tell_controllers(self) -> None: ...
+        def _drop(self, client: Client) -> None: ...
+        def _deliver_team_message(self, client: Client, message: dict[str, Any]) -> None: ...
+        def _handle_safely(self, team: Team, request: dict[str, Any]) -> dict[str, Any] | None: ...
+
+    async def _run_lockstep(self) -> None:
+        game = self.game
+        assert self._loop is not None
+        loop = self._loop
+        yield_at = loop.time() + YIELD_SECONDS
+        while game.phase is not GamePhase.POST_GAME:
+            waited = False
+            for _ in range(game.config.max_rounds_per_instant):
+                due = self._flush(wait=True)
+                if not due:
+                    break
+                waited = await self._await_syncs(due) or waited
+                self._apply_deferred()
+                game.engine.run_due()
+            if waited:
+                yield_at = loop.time() + YIELD_SECONDS
+            elif loop.time() >= yield_at or self._may_join():
+                # Nothing awaited, so nothing let the event loop run: let it accept
+                # late connections and read what clients sent. Once every team is
+                # there, not at each such instant: they are many (all agents asleep),
+                # and a loop iteration is not free.
+                await asyncio.sleep(0)
+                yield_at = loop.time() + YIELD_SECONDS
+            if not game.engine.run_instant():
+                break
+
+    def _may_join(self) -> bool:
+        """Whether a team has no open client or a connection awaits its hello:
+        then the game must not run ahead of the clients still coming."""
+        present = set()
+        for client in self.clients:
+            if not client.closed:
+                if not client.role:
+                    return True
+                present.add(client.team)
+        return any(team not in present for team in self.game.teams)
+
+    async def _await_syncs(self, due: list[Client]) -> bool:
+        """Wait up to step_timeout for the due clients that are not unresponsive;
+        count a skipped step for each due client that did not sync. Return
+        whether anybody was waited for."""
+        waiting = [
+            c for c in due if not c.closed and not c.unresponsive and self._clock_left(c.team) > 0
+        ]
+        pending = {c for c in waiting if c.awaiting_sync}
+        if pending:
+            await self._wait_on_clocks(pending)
+        elif waiting:
+            await asyncio.sleep(0)  # all synced already: still let the loop run
+        for client in due:
+            if client.awaiting_sync and not client.closed:
+                client.awaiting_sync = False
+                client.skipped_steps += 1
+                if client in waiting:
+                    self._missed(client)
+        return bool(waiting)
+
+    async def _wait_round(self, pending: set[Client], seconds: float) -> None:
+        """Wait until every client in `pending` synced (or closed), at most `seconds`.
+        One future per round, not a task per client: rounds are many and short."""
+        assert self._loop is not None
+        round_ = _Round(pending, self._loop.create_future())
+        for client in pending:
+            client.waited_in = round_
+        timer = self._loop.call_later(seconds, _end, round_.done)
+        try:
+            await round_.done
+        finally:
+            timer.cancel()
+            for client in round_.pending:
+                client.waited_in = None
+
+    async def _last_syncs(self, due: list[Client]) -> None:
+        """Give the clients a moment to answer the last step (the game is over,
+        nothing is counted): a connection closed before its sync was read
+        would be reset, and the client could lose the last messages."""
+        pending = {c for c in due if c.awaiting_sync and not c.closed and not c.unresponsive}
+        if pending:
+            await self._wait_round(pending, min(self.settings.step_timeout, LAST_SYNC_SECONDS))
+        for client in due:
+            client.awaiting_sync = False
+
+    def _clock_left(self, team: Team | None) -> float:
+        """Wall seconds of waiting left on the team's chess clock (wait_budget)."""
+        if team is None:
+            return 0.0
+        return self.settings.wait_budget - self._clock_used.get(team, 0.0)
+
+    async def _wait_on_clocks(self, pending: set[Client]) -> None:
+        """Wait for the pending clients, at most step_timeout and at most what is
+        left on each team's chess clock; charge each team the time until its last
+        client synced. A team whose clock runs out is not waited for again (it
+        plays on at whatever speed it answers); the others are waited for the rest
+        of the step timeout (with two teams, two rounds at most)."""
+        assert self._loop is not None
+        started = self._loop.time()
+        while pending:
+            teams = {c.team for c in pending}
+            rest = self.settings.step_timeout - (self._loop.time() - started)
+            limit = min([rest, *(self._clock_left(team) for team in teams)])
+            if limit <= 0:
+                return
+            round_start = self._loop.time()
+            await self._wait_round(set(pending), limit)
+            now = self._loop.time()
+            for team in teams:
+                clients = [c for c in pending if c.team is team]
+                if any(c.awaiting_sync and not c.closed for c in clients):
+                    finished = now
+                else:
+                    finished = max((c.synced_at for c in clients), default=now)
+                self._charge(team, max(0.0, min(finished, now) - round_start))
+            pending = {
+                c
+                for c in pending
+                if c.awaiting_sync and not c.closed and self._clock_left(c.team) > 0
+            }
+
+    def _charge(self, team: Team | None, seconds: float) -> None:
+        if team is None:
+            return
+        self._clock_used[team] = self._clock_used.get(team, 0.0) + seconds
+        if self._clock_left(team) <= 0 and team not in self._clock_spent_at:
+            self._clock_spent_at[team] = self.game.now
+            log.warning(
+                "%s used up its waiting budget of %g s at game time %.1f: not waiting for it",
+                team,
+                self.settings.wait_budget,
+                self.game.now,
+            )
+            self.game.log_event(
+                "wait_budget_spent", team=str(team), budget=self.settings.wait_budget
+            )
+
+    def _missed(self, client: Client) -> None:
+        """A step was waited for in vain: after max_skipped_steps in a row (a sync
+        resets the count, other messages do not: a client back without syncing
+        is given one step), stop waiting for the client."""
+        if client.missed == 0:
+            client.missed_since = self.game.now
+        client.missed += 1
+        if client.missed >= self.settings.max_skipped_steps and not client.unresponsive:
+            client.unresponsive = True
+            log.warning(
+                "%s (%s) skipped %d steps in a row: not waiting for it until it sends again",
+                client.peer,
+                client.team,
+                client.missed,
+            )
+            self._check_timeout(client.team)
+
+    def _check_timeout(self, team: Team | None) -> None:
+        """Record the team as TIMEOUT once all its open clients are unresponsive."""
+        if team is None or self.game.phase is not GamePhase.PRODUCTION:
+            return
+        clients = [c for c in self.clients if c.team is team and not c.closed]
+        if not clients or not all(c.unresponsive for c in clients):
+            return
+        record = self.game.agents.get(team)
+        if record is not None and record.status is AgentStatus.OK:
+            since = max(c.missed_since for c in clients)
+            record.status = AgentStatus.TIMEOUT
+            record.message = (
+                f"unresponsive since {since:.1f} s: did not sync within the step timeout "
+                f"{self.settings.max_skipped_steps}x in a row"
+            )
+            self.game.log_event(
+                "agent_status", team=str(team), status=str(record.status), message=record.message
+            )
+
+    def _apply_deferred(self) -> None:
+        """Apply the step's game-changing requests: cyan's, then magenta's."""
+        for team in self.game.teams:
+            for client in self.clients:
+                if client.team is not team:
+                    continue
+                requests, client.deferred = client.deferred, []
+                for request in requests:
+                    if request.get("method") == msg.SEND_TEAM_MESSAGE:
+                        self._deliver_team_message(client, request)
+                        continue
+                    response = self._handle_safely(team, request)
+                    if response is not None:
+                        client.send(response)
+        if any(c.closed for c in self.clients):
+            for client in [c for c in self.clients if c.closed]:
+                self._drop(client)
+
+    def _game_time_now(self) -> float:
+        assert self._loop is not None
+        return (self._loop.time() - self._t0) * self.settings.time_scale
+
+    async def _run_realtime(self) -> None:
+        game = self.game
+        while game.phase is not GamePhase.POST_GAME:
+            self._advance_realtime()
+            if game.phase is GamePhase.POST_GAME:
+                break
+            next_time = game.engine.next_time()
+            delay = 1.0 if next_time is None else (next_time - game.now) / self.settings.time_scale
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), max(delay, 0.0))
+
+    def _advance_realtime(self) -> None:
+        game = self.game
+        target = self._game_time_now()
+        while game.phase is not GamePhase.POST_GAME:
+            next_time = game.engine.next_time()
+            if next_time is None or next_time > target:
+                break
+            game.engine.run_instant()
+            self._flush(wait=False)
+        if game.phase is not GamePhase.POST_GAME:
+            game.engine.run_until(target)
+
+    def _flush(self, wait: bool) -> list[Client]:
+        """Send each team its news and a step; return the clients due to sync."""
+        due = []
+        now = self.game.now
+        step = b""
+        for team in self.game.teams:
+            # Nothing while the team sleeps and only the game_state tick is new.
+            messages = self.game.collect_messages(team, self._sleep_until(team))
+            if not messages:
+                continue
+            step = step or encode(msg.notification(STEP, {"game_time": round(now, 3)}))
+            encoded = [encode(message) for message in messages]
+            encoded.append(step)
+            # Encoded once for all, unless some client hears only part of it.
+            mixed = any(m.get("method") == msg.TEAM_MESSAGE for m in messages)
+            for client in self.clients:
+                if client.team is not team or client.closed:
+                    continue
+                if client.role == "robot" or mixed:
+                    data = [client.encode(m) for m in self._visible(client, messages)]
+                    data.append(step)
+                else:
+                    data = encoded
+                if wait and now >= client.sync_until:
+                    client.awaiting_sync = True
+                    client.synced.clear()
+                    due.append(client)
+                    client.write_now(data)  # the sync is awaited next: write at once
+                else:
+                    for line in data:
+                        client.send_encoded(line)
+        self._tell_controllers()
+        return due
+
+    def _sleep_until(self, team: Team) -> float:
+        """Until when `team` sleeps through game_state ticks: the earliest
+        sleep_until its open clients asked for with their last sync (0.0: awake),
+        as `Game.step_agents` does with an in-process agent's `sleep_until`."""
+        return min(
+            (c.sleep_until for c in self.clients if c.team is team and not c.closed), default=0.0
+        )
+
+    @staticmethod
+    def _visible(client: Client, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """A robot client hears the team's news but only its own robot's skills;
+        nobody hears their own team messages."""
+        me = client.robot or "central"
+        return [
+            m
+            for m in messages
+            if not (m.get("method") == msg.TEAM_MESSAGE and m["params"].get("from") == me)
+            and (
+                client.role != "robot"
+                or m.get("method") != msg.SKILL_STATUS
+                or m["params"].get("robot") == client.robot
+            )
+        ]
