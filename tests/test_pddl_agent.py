@@ -16,6 +16,7 @@ import pytest
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.agents.pddl.agent import PddlAgent, order_value
+from sim_ctrl.agents.pddl.goals import Job
 from sim_ctrl.agents.pddl.mapping import ActionMapping
 from sim_ctrl.agents.pddl.planner import (
     MACHINE_PROCESSES,
@@ -297,3 +298,20 @@ def test_order_value_follows_table_1(world: World) -> None:
     steps = sorted(world.ring_requirements[color] for color in c3.ring_colors)
     expected = sum({0: 5, 1: 10, 2: 20}[n] for n in steps) + 80 + 10 + 20
     assert order_value(world, c3, on_time=True) == expected
+
+
+def test_a_finished_product_is_still_worth_delivering_near_the_end(world: World) -> None:
+    # A delivery that failed at a blocked DS side, 60 s before the end: only the
+    # delivery is left, not a whole product (the goal was once dropped here and
+    # the finished product thrown away for a cap).
+    agent = PddlAgent()
+    late = copy.copy(world)
+    late.time = 240.0
+    agent.world = late
+    agent.production_end, agent.overtime = 300.0, 300.0
+    order = world.orders[1]
+    job = Job("C-R1", DeliverGoal(order))
+    agent.knowledge.pieces["C-R1"] = Piece(order.base_color, order.ring_colors, order.cap_color)
+    assert agent._still_wanted(job)
+    agent.knowledge.pieces["C-R1"] = Piece(order.base_color, order.ring_colors, None)
+    assert not agent._still_wanted(job)  # the cap is still to come: too late

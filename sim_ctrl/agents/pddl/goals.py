@@ -30,6 +30,7 @@ from sim_ctrl.agents.pddl.problem import (
     FillSlideGoal,
     Goal,
     Knowledge,
+    Piece,
     Problem,
     cap_station_for,
     ring_bases_needed,
@@ -62,6 +63,9 @@ C0_SECONDS = 110.0
 """From taking a C0 to its delivery when its cap is buffered: base, cap, DS."""
 RING_SECONDS = 80.0
 """Added per ring: drive, put, 40–60 s at the RS, fetch."""
+DELIVER_SECONDS = 25.0
+"""From holding a finished product to the DS having it: drive, prepare, put
+(the DS's processing comes on top)."""
 HOLD_LIMIT = 120.0
 """Start an order at most this long before its window would let us deliver it:
 a finished product waits in a robot's gripper, and that robot does nothing."""
@@ -393,4 +397,20 @@ class GoalSelection(TaskAgent):
         rings = len(order.ring_colors) - max((d for d in done if d is not None), default=0)
         c0, ring = order_estimates(world.config)
         finish = world.time + c0 + ring * rings
+        if any(self._finished(piece, order) for piece in self._pieces_of(job)):
+            # Only the delivery is left (a blocked DS side, say): not a whole product.
+            travel = DEFAULT_SPEED / (float(world.config.get("robot_speed", 0)) or DEFAULT_SPEED)
+            ds = _mean(world.config, "ds_processing_time", DEFAULT_PROCESSING["ds"])
+            finish = world.time + DELIVER_SECONDS * travel + ds
         return max(finish, order.delivery_period_begin) <= self._game_end()
+
+    def _pieces_of(self, job: Job) -> list[Piece]:
+        return [
+            piece
+            for name, piece in self.knowledge.pieces.items()
+            if name == job.robot or self.owner.get(name) == job.robot
+        ]
+
+    @staticmethod
+    def _finished(piece: Piece, order: Order) -> bool:
+        return piece.progress(order) == len(order.ring_colors) and piece.cap == order.cap_color
