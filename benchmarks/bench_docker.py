@@ -5,11 +5,12 @@ Run as root with `.venv/bin/python benchmarks/bench_docker.py [--games N] [--par
 lets go of it at the end, and prints
 
 1. image builds (scripts/build-images): cold (this tree's images removed first, the
-   dependencies' layers with them; the base image and the host's wheel cache stay)
+   dependencies' layers with them when no other image uses them (the shared
+   sim-ctrl/deps image usually stays); the base image and the host's wheel cache stay)
    and warm (everything built: a content-hash check);
-2. per-game overhead of the Docker backend: launch (networks, infra containers,
-   containers created and started) plus teardown, separately from the game
-   (launch to the end of run-game); goal <= 2 s;
+2. per-game overhead of the Docker backend: launch (networks, infra containers of
+   the pods of several containers, containers created and started) plus teardown,
+   separately from the game (launch to the end of run-game); goal <= 2 s;
 3. throughput of run-sim-jobs --backend docker --parallel P (default 2) over a
    tournament of the reference agents (lockstep games): games per wall hour,
    goal >= 600.

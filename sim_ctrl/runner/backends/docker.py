@@ -44,7 +44,9 @@ at one (DOCKER_HOST); a missing image a `PermanentError` naming it and
 `scripts/build-images`; anything else the engine refuses a `TemporaryError`.
 
 Called by the controller through the `Backend` interface; `image_tag` pins
-the sim-ctrl images' `latest` to a content-hash tag (scripts/build-images).
+the sim-ctrl images' `latest` to a content-hash tag (scripts/build-images),
+and each launch records the tag as asked for (scripts/build-images prunes
+only tags nobody asked for in a day).
 """
 
 from __future__ import annotations
@@ -191,6 +193,8 @@ class DockerBackend(Backend):
         for container in plan.containers:
             self._require_image(self.image_name(container.image), container)
         self._require_image(self.infra_image, None)
+        if self.image_tag:
+            _asked_for(self.image_tag)
         handle = DockerHandle(context)
         try:
             self._launch(plan, objects, handle)
@@ -802,6 +806,14 @@ class DockerBackend(Backend):
         if not isinstance(handle, DockerHandle):
             raise TypeError(f"not a docker backend handle: {handle!r}")
         return handle
+
+
+def _asked_for(tag: str) -> None:
+    """Record that the images of `tag` are in use, so scripts/build-images keeps them."""
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    marker = cache / "sim_ctrl" / "build-images" / "used" / tag
+    with contextlib.suppress(OSError):  # no such folder: nobody prunes with it here
+        marker.touch()
 
 
 def object_prefix(context: GameContext) -> str:
