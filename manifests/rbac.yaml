@@ -21,7 +21,7 @@ rules:
     verbs: ["create", "delete", "get", "list"]
   - apiGroups: [""]
     resources: ["pods"]
-    verbs: ["create", "list", "watch"]
+    verbs: ["create", "deletecollection", "list", "watch"]
   - apiGroups: [""]
     resources: ["pods/log"]
     verbs: ["get"]

@@ -100,6 +100,13 @@ def test_a_game_completes_with_one_list_and_one_watch_and_its_namespace_goes(
     namespace = game_namespace(job.name, 1)
     wait_gone(kube, namespace)
     assert calls["delete namespaces"] == 1
+    # The game's pods went in one request before the namespace was deleted.
+    deletes = [
+        (verb, resource, ns)
+        for verb, resource, ns, _ in kube.cluster.requests
+        if verb.startswith("delete")
+    ]
+    assert deletes == [("deletecollection", "pods", namespace), ("delete", "namespaces", "")]
     # Every container's log, with timestamps, was kept before the namespace went.
     kept = sorted(
         p.relative_to(tmp_path / "logs" / namespace).as_posix()

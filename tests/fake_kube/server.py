@@ -7,8 +7,8 @@ server). It speaks the REST paths of the core v1 and networking.k8s.io/v1
 groups the backend uses: namespaces (deleting one cascades: its pods are
 stopped by the fake kubelet, then everything in it goes), Pods, Services,
 ConfigMaps, Secrets, NetworkPolicies; create, get, list (label
-selectors), delete, watch (newline-delimited JSON over chunked HTTP, from a
-resourceVersion; 410 Gone when that version is compacted away), and the
+selectors), delete, deletecollection (pods), watch (newline-delimited JSON
+over chunked HTTP, from a resourceVersion; 410 Gone when that version is compacted away), and the
 subresources pods/{name}/log (`container`, `timestamps`) and
 pods/{name}/status. Every created object is checked with
 kubernetes-validate (422 when invalid) and every request is recorded
@@ -322,6 +322,29 @@ class FakeCluster:
             self._bump("DELETED", resource, namespace, obj)
             return copy.deepcopy(obj)
 
+    def delete_collection(self, resource: str, namespace: str, selector: str = "") -> Obj:
+        """DELETE on a namespaced collection: every object matching the selector (pods
+        only: what the backend uses), as the API server does, each as by its own delete."""
+        if resource != "pods" or not namespace:
+            raise ApiError(405, f"deletecollection is not supported on {resource}")
+        with self.lock:
+            if ("namespaces", "", namespace) not in self.objects:
+                raise ApiError(404, f'namespaces "{namespace}" not found')
+            names = [
+                name
+                for (res, ns, name), obj in sorted(self.objects.items())
+                if res == "pods"
+                and ns == namespace
+                and selector_matches(selector, obj["metadata"].get("labels") or {})
+            ]
+            deleted = [self._delete_pod(namespace, name) for name in names]
+        return {
+            "apiVersion": "v1",
+            "kind": "PodList",
+            "metadata": {"resourceVersion": str(self.version)},
+            "items": deleted,
+        }
+
     def _delete_pod(self, namespace: str, name: str) -> Obj:
         obj = self.objects[("pods", namespace, name)]
         if "deletionTimestamp" not in obj["metadata"]:
@@ -477,6 +500,8 @@ class _Handler(BaseHTTPRequestHandler):
             return cluster.create(resource, namespace, body)
         if verb == "delete":
             return cluster.delete(resource, namespace, name)
+        if verb == "deletecollection":
+            return cluster.delete_collection(resource, namespace, query.get("labelSelector", ""))
         if verb == "get":
             found = cluster.get(resource, namespace, name)
             if found is None:
@@ -606,7 +631,7 @@ def _resource_list(group_version: str, resources: set[str]) -> Obj:
                 "singularName": kind.lower(),
                 "namespaced": resource != "namespaces",
                 "kind": kind,
-                "verbs": ["create", "delete", "get", "list", "watch"],
+                "verbs": ["create", "delete", "deletecollection", "get", "list", "watch"],
             }
         )
         if resource == "pods":
@@ -678,6 +703,8 @@ def _verb(method: str, item: bool, watching: bool, sub: str) -> str:
         if item:
             return "get"
         return "watch" if watching else "list"
+    if method == "DELETE" and not item:
+        return "deletecollection"
     verbs = {"POST": "create", "DELETE": "delete", "PUT": "update", "PATCH": "patch"}
     if method not in verbs or (method == "POST" and item):
         raise ApiError(405, f"{method} is not supported here", "MethodNotAllowed")

@@ -71,7 +71,7 @@ log = logging.getLogger(__name__)
 
 API_PERMISSIONS: dict[str, tuple[str, ...]] = {
     "namespaces": ("create", "delete", "get", "list"),
-    "pods": ("create", "list", "watch"),
+    "pods": ("create", "deletecollection", "list", "watch"),
     "pods/log": ("get",),
     "services": ("create",),
     "configmaps": ("create",),
@@ -649,7 +649,9 @@ class KubernetesBackend(Backend):
         return text
 
     def teardown(self, handle: Handle) -> None:
-        """Keep the logs if asked, then delete the namespace (not waiting for it to go).
+        """Keep the logs if asked, delete the game's pods at once (one deletecollection,
+        grace 0: their cores are free without waiting for the namespace controller),
+        then the namespace (not waiting for it to go).
 
         Never raises; safe to call twice.
         """
@@ -660,6 +662,7 @@ class KubernetesBackend(Backend):
         kube.watcher.stop()
         if self.logs_dir is not None:
             self._retain_logs(kube)
+        self._delete_pods(kube.context.namespace)
         self._delete_namespace(kube.context.namespace)
 
     def _retain_logs(self, handle: KubeHandle) -> None:
@@ -683,6 +686,24 @@ class KubernetesBackend(Backend):
                 path = folder / f"{name}.log"
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(text, encoding="utf-8")
+
+    def _delete_pods(self, namespace: str) -> None:
+        """Delete every pod of the namespace in one request, without a grace period."""
+        try:
+            self.api.json(
+                "deletecollection",
+                "pods",
+                namespace,
+                self.api.core.delete_collection_namespaced_pod,
+                namespace,
+                grace_period_seconds=0,
+                propagation_policy="Background",
+            )
+        except ApiStatusError as error:
+            if error.status != 404:  # the namespace is gone already
+                log.error("cannot delete the pods of namespace %s: %s", namespace, error)
+        except Exception as error:
+            log.error("cannot delete the pods of namespace %s: %s", namespace, error)
 
     def _delete_namespace(self, name: str) -> None:
         try:
@@ -721,6 +742,7 @@ class KubernetesBackend(Backend):
             claim = (metadata.get("labels") or {}).get(objs.LABEL_CLAIM, "")
             if not job or not claim or is_live(job, claim):
                 continue
+            self._delete_pods(metadata["name"])
             self._delete_namespace(metadata["name"])
             removed.append(f"namespace {metadata['name']} (job {job}, claim {claim})")
         return removed
