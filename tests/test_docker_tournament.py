@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import secrets
-import shutil
 import signal
 import subprocess
 import sys
@@ -20,10 +19,10 @@ from pathlib import Path
 import pytest
 import typer
 from conftest import DockerEngine
+from game_templates import templates_copy
 from typer.testing import CliRunner
 
 from sim_ctrl.cli.run import run_sim_jobs
-from sim_ctrl.config import default_templates_dir
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
@@ -32,7 +31,6 @@ from sim_ctrl.runner.cleanup import store_digest
 from sim_ctrl.store.base import JobStore, open_store
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
-REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 WAIT = 120.0
 """Wall seconds any wait of a test may take (a loaded engine on two cores is slow)."""
 GAME_CONTAINERS = 5
@@ -48,15 +46,6 @@ names) are never those of another suite on the shared engine, nor of a killed ea
 app = typer.Typer()
 app.command()(run_sim_jobs)
 cli = CliRunner()
-
-
-def templates_copy(tmp_path: Path, refbox_args: list[str]) -> Path:
-    folder = tmp_path / "templates"
-    shutil.copytree(default_templates_dir(), folder)
-    sim = folder / "sim-refbox.yaml.j2"
-    quoted = ", ".join(f'"{arg}"' for arg in ["rcll-refbox", *refbox_args])
-    sim.write_text(sim.read_text().replace(REFBOX_COMMAND, f"command: [{quoted}]"))
-    return folder
 
 
 @pytest.fixture

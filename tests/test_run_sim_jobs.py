@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -28,11 +27,11 @@ from pathlib import Path
 
 import pytest
 import typer
+from game_templates import templates_copy
 from typer.testing import CliRunner
 
 from sim_ctrl.agents import AGENTS
 from sim_ctrl.cli.run import run_sim_jobs
-from sim_ctrl.config import default_templates_dir
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
@@ -45,28 +44,12 @@ from sim_ctrl.sim.report import validate_report
 from sim_ctrl.store.base import JobStore, open_store
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
-REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 WAIT = 60.0
 """Wall seconds any wait of a test may take."""
 
 app = typer.Typer()
 app.command()(run_sim_jobs)
 cli = CliRunner()
-
-
-def templates_copy(tmp_path: Path, refbox_args: list[str], extra_teams: int = 0) -> Path:
-    """The shipped templates with `refbox_args` added to the refbox command, and
-    `extra_teams` more greedy teams (greedy2, greedy3, ...)."""
-    folder = tmp_path / "templates"
-    shutil.copytree(default_templates_dir(), folder)
-    sim = folder / "sim-refbox.yaml.j2"
-    text = sim.read_text()
-    assert REFBOX_COMMAND in text
-    quoted = ", ".join(f'"{arg}"' for arg in ["rcll-refbox", *refbox_args])
-    sim.write_text(text.replace(REFBOX_COMMAND, f"command: [{quoted}]"))
-    for number in range(2, 2 + extra_teams):
-        shutil.copy(folder / "team-greedy.j2", folder / f"team-greedy{number}.j2")
-    return folder
 
 
 @pytest.fixture

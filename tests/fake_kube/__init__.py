@@ -7,13 +7,13 @@ as local processes and writes their statuses back.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from types import TracebackType
 
+from game_templates import templates_copy
+
 from fake_kube.kubelet import FakeKubelet
 from fake_kube.server import FakeApiServer, FakeCluster
-from sim_ctrl.config import default_templates_dir
 from sim_ctrl.runner.backends.kubernetes import KubernetesBackend, KubeSettings
 
 __all__ = [
@@ -25,19 +25,12 @@ __all__ = [
     "short_templates",
 ]
 
-REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 SHORT_GAME = ["--rule", "production_time=60", "--rule", "overtime=0"]
 
 
 def short_templates(folder: Path, refbox_args: list[str]) -> Path:
-    """The shipped templates with `refbox_args` added to the refbox command."""
-    shutil.copytree(default_templates_dir(), folder)
-    sim = folder / "sim-refbox.yaml.j2"
-    text = sim.read_text()
-    assert REFBOX_COMMAND in text
-    quoted = ", ".join(f'"{arg}"' for arg in ["rcll-refbox", *refbox_args])
-    sim.write_text(text.replace(REFBOX_COMMAND, f"command: [{quoted}]"))
-    return folder
+    """The shipped templates in `folder` with `refbox_args` added to the refbox command."""
+    return templates_copy(folder.parent, refbox_args, name=folder.name)
 
 
 TEST_SETTINGS = {
