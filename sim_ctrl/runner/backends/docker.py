@@ -10,10 +10,9 @@ only decides how to start, watch and stop them:
   of its game, a team's pods only their own colour's, so a team reaches the
   refbox and nothing of the other team or of another game (the Docker
   counterpart of a NetworkPolicy);
-- launch overlaps what the engine lets overlap: the networks are created
-  together, then each pod on its own (its infra container starts while its
-  containers are created); teardown removes every container at once, then
-  the networks;
+- launch overlaps what the engine lets overlap: after the networks, each
+  pod on its own (its infra container starts while its containers are
+  created); teardown removes every container at once, then the networks;
 - a pod of several containers is an infra container that holds the pod's
   network namespace, its hostname and, on every network it joins, the
   aliases of every Service whose selector matches it (all DNS forms:
@@ -310,12 +309,12 @@ class DockerBackend(Backend):
 
     # ---- launching ------------------------------------------------------------------
     def _launch(self, plan: pods.GamePlan, objects: list[Manifest], handle: DockerHandle) -> None:
-        """Networks side by side, then each pod on its own: infra container, containers, start.
+        """The networks, then each pod on its own: infra container, containers, start.
 
-        Every engine call waits on the engine, so independent calls overlap: the
-        game's networks are created together, and each pod runs its own
-        pipeline (create the infra container; start it while its containers are
-        created; start them), so no pod waits for the slowest infra container.
+        Every engine call waits on the engine, so independent calls overlap:
+        each pod runs its own pipeline (create the infra container; start it
+        while its containers are created; start them), so no pod waits for the
+        slowest infra container.
         """
         context = handle.context
         labels = _labels(context)
@@ -395,8 +394,11 @@ class DockerBackend(Backend):
                     result.result()
 
         with ThreadPoolExecutor(max_workers=PARALLEL_CALLS) as pool:
-            for made_network in [pool.submit(create_network, n) for n in wanted.values()]:
-                made_network.result()
+            # One network after the other, as before: an isolation probe once reached the
+            # other team's pod while networks were created side by side (cause not found;
+            # the engine serializes network creation anyway, so little is lost).
+            for network in wanted.values():
+                create_network(network)
             for pod_done in [pool.submit(run_pod, pod) for pod in plan.pods]:
                 pod_done.result()
 
@@ -754,13 +756,8 @@ class DockerBackend(Backend):
                 result.result()
 
     def _remove_networks(self, networks: list[str]) -> None:
-        if len(networks) < 2:
-            for network in networks:
-                self._remove_network(network)
-            return
-        with ThreadPoolExecutor(PARALLEL_CALLS) as pool:
-            for result in [pool.submit(self._remove_network, n) for n in networks]:
-                result.result()
+        for network in networks:  # one after the other (see `_launch`)
+            self._remove_network(network)
 
     def _remove_network(self, network: str) -> None:
         try:
