@@ -13,7 +13,7 @@ import json
 from collections import defaultdict
 from typing import Any
 
-from refbox_helpers import CONTROLLER, CYAN, MAGENTA, SHORT_GAME, running_refbox
+from refbox_helpers import CONTROLLER, CYAN, MAGENTA, SHORT_GAME, running_refbox, wait_until
 
 from sim_ctrl.refbox.spectator import SpectatorFeed, _key, _public
 
@@ -117,3 +117,35 @@ def test_a_skill_entry_is_sent_without_its_id_and_message() -> None:
     assert _key({**lost, "reason": "dropped by M-R2"}) == ("load", "M-R2")
     assert _key({**lost, "reason": "C-RS1 broke: timeout"}) is None
     assert SpectatorFeed().seen == 0
+
+
+def test_a_controller_that_follows_late_gets_the_field_and_every_point_entry() -> None:
+    rules = {"production_time": 150.0, "overtime": 10.0}
+    settings = {"time_mode": "realtime", "time_scale": 25.0, "start_timeout": 30.0}
+    with running_refbox(rules=rules, start="manual", **settings) as box:
+        early = box.client()
+        early.hello(**CONTROLLER)
+        box.agent("greedy", CYAN)
+        box.agent("greedy", MAGENTA)
+        wait_until(lambda: len(early.result("status")["connected"]) == 2)
+        early.result("start_game")
+        early.wait_for(lambda m: m.get("method") == "points")  # the game has points
+        late = box.client()
+        late.hello(**CONTROLLER)
+        for client in (early, late):
+            client.wait_for(lambda m: m.get("method") == "game_over")
+        report = json.loads(json.dumps(box.join()))
+    assert report["points"]
+    for client in (early, late):
+        points = [m["params"] for m in client.messages if m.get("method") == "points"]
+        assert points == report["points"]
+        setups = [m for m in client.messages if m.get("method") == "game_setup"]
+        assert len(setups) == 1
+    # the late one got the latest state of every machine and robot at once
+    first = next(m["params"] for m in late.messages if m.get("method") == "game_events")
+    for kind, subject in (("machine_state", "machine"), ("drive", "robot")):
+        told = {e[subject] for e in first["events"] if e["type"] == kind}
+        logged = [e for e in report["events"] if e["type"] == kind]
+        before = {e[subject] for e in logged if e["t"] < first["game_time"]}
+        by_then = {e[subject] for e in logged if e["t"] <= first["game_time"]}
+        assert before and before <= told <= by_then, (kind, told, before)

@@ -275,7 +275,7 @@ class RefboxServer(Clock, Hello):
         for client in watchers:
             feed = self._spectators.get(client)
             if feed is None:
-                feed = self._spectators[client] = SpectatorFeed()
+                feed = self._spectators[client] = SpectatorFeed(points_missed=self._points_told)
             for message in feed.news(self.game):
                 client.send(message)
         game = self.game

@@ -8,7 +8,9 @@ it with the replay's renderer:
 - `game_setup`, once: the teams, the navgraph and the machines (name, team,
   type, zone, pose) and robots (name, team, number), exactly as the game
   report lists them (without what the report adds only at the end:
-  productions, planned down periods, ring colours of the ring stations);
+  productions, planned down periods, ring colours of the ring stations),
+  followed by the `points` entries of the game so far when the controller
+  joined late (later entries reach every controller as they come);
 - `game_events` whenever there is news: `{"game_time", "events": [...],
   "orders": [...]}`,
   entries of the report's event log (`machine_state`, `drive`, the `skill`
@@ -42,6 +44,7 @@ if TYPE_CHECKING:
 
 GAME_SETUP = "game_setup"
 GAME_EVENTS = "game_events"
+POINTS = "points"
 
 SPECTATOR_INTERVAL = 1.0
 """Game seconds between two entries about the same machine, or the same robot's
@@ -106,10 +109,13 @@ def game_setup(game: Game) -> dict[str, Any]:
 class SpectatorFeed:
     """What one following controller has been told of the field so far."""
 
-    def __init__(self, interval: float = SPECTATOR_INTERVAL) -> None:
+    def __init__(self, interval: float = SPECTATOR_INTERVAL, points_missed: int = 0) -> None:
         self.interval = interval
         self.seen = 0
         """How many entries of the game's event log have been looked at."""
+        self.points_missed = points_missed
+        """Point entries told to the other controllers before this one followed:
+        sent with `game_setup`, so that a late follower's score adds up."""
         self.set_up = False
         self._held: dict[tuple[str, str], dict[str, Any]] = {}
         self._sent_at: dict[tuple[str, str], float] = {}
@@ -120,6 +126,8 @@ class SpectatorFeed:
         if not self.set_up:
             self.set_up = True
             notes.append(msg.notification(GAME_SETUP, game_setup(game)))
+            for entry in game.scoreboard.entries[: self.points_missed]:
+                notes.append(msg.notification(POINTS, entry.to_report()))
         now = game.now
         events: list[dict[str, Any]] = []
         orders: list[dict[str, Any]] = []
