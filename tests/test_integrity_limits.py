@@ -142,7 +142,7 @@ def _hello(port: int, identity: dict[str, str]) -> tuple[socket.socket, dict[str
             message = decode(line)
             if message.get("id") == "h":
                 return sock, message
-    raise AssertionError("the connection closed before the hello was answered")
+    raise ConnectionError("the connection closed before the hello was answered")
 
 
 def _closed_by_peer(sock: socket.socket) -> bool:
@@ -189,11 +189,13 @@ def test_reconnecting_thousands_of_times_does_not_grow_the_client_list() -> None
         box.agent("idle", CYAN)
         largest = 0
         done = 0
+        in_flight = 0  # a last hello the game's end cut off: counted by the refbox or not
         while done < cycles and box.running:
             try:
                 sock, answer = _hello(box.port, CYAN)
             except OSError:
-                break  # the game ended
+                in_flight = 1  # the game ended (its socket closed) during this hello
+                break
             sock.close()
             if "result" not in answer:
                 break
@@ -203,7 +205,7 @@ def test_reconnecting_thousands_of_times_does_not_grow_the_client_list() -> None
     assert done >= 100, done  # cycles while the game ran (its length depends on the load)
     # MAGENTA's agent, CYAN's agent, and at most the one connection being closed.
     assert largest <= 4, largest
-    assert report["agents"]["CYAN"]["clients"] == done + 1
+    assert done + 1 <= report["agents"]["CYAN"]["clients"] <= done + 1 + in_flight
     assert report["agents"]["CYAN"]["status"] == "OK"
     assert magenta_points(report) == magenta_points(idle)
 
