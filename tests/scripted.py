@@ -1,4 +1,5 @@
-"""A scripted agent for whole-game tests: each robot runs a given task script.
+"""Agents for whole-game tests: a scripted agent, each robot running a given
+task script, and `Awake`, which wraps an agent and never lets it sleep.
 
 Scripts are generators of `sim_ctrl.protocol.tasks` actions; the building
 blocks below produce the production chains step by step (Figure 4).
@@ -9,10 +10,25 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.tasks import Prepare, Skill, Task, TaskAgent, WaitUntil
 
 Script = Callable[["ScriptedAgent"], Task]
 BS_DISPENSING = frozenset({"PROCESSING", "PROCESSED", "READY-AT-OUTPUT"})
+
+
+class Awake(Agent):
+    """Wraps an agent and never sleeps: the reference game."""
+
+    def __init__(self, inner: Agent):
+        self.inner = inner
+        self.name = inner.name
+
+    def setup(self, hello: dict[str, Any]) -> None:
+        self.inner.setup(hello)
+
+    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return self.inner.step(now, messages)
 
 
 class ScriptedAgent(TaskAgent):

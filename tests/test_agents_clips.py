@@ -14,9 +14,9 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from scripted import Awake
 
 from sim_ctrl.agents import make_agent
-from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.variants import rules
 
@@ -68,20 +68,6 @@ def test_a_base_nobody_took_does_not_block_the_base_station() -> None:
     deliveries = [d for d in report["deliveries"] if d["team"] == "CYAN"]
     assert len(deliveries) >= 3, (deliveries, refused[:3])
     assert report["total-points"][0] > 150
-
-
-class Awake(Agent):
-    """Wraps an agent and never sleeps: the reference game."""
-
-    def __init__(self, inner: Agent):
-        self.inner = inner
-        self.name = inner.name
-
-    def setup(self, hello: dict[str, Any]) -> None:
-        self.inner.setup(hello)
-
-    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        return self.inner.step(now, messages)
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 from refbox_helpers import CYAN, MAGENTA, SHORT_GAME, WAIT, LineClient, running_refbox
+from scripted import Awake
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol import messages as msg
@@ -21,20 +22,6 @@ from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.client import sync_params
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
-
-
-class Awake(Agent):
-    """Wraps an agent and never sleeps: the reference game."""
-
-    def __init__(self, inner: Agent):
-        self.inner = inner
-        self.name = inner.name
-
-    def setup(self, hello: dict[str, Any]) -> None:
-        self.inner.setup(hello)
-
-    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        return self.inner.step(now, messages)
 
 
 def play(seed: int, cyan: Agent, magenta: Agent) -> dict[str, Any]:
