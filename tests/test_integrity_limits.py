@@ -136,13 +136,17 @@ def test_a_team_spamming_cheap_requests_cannot_grow_the_report_past_its_cap() ->
 def _hello(port: int, identity: dict[str, str]) -> tuple[socket.socket, dict[str, Any]]:
     """Connect, say hello, return the socket and the hello's answer."""
     sock = socket.create_connection((HOST, port), timeout=WAIT)
-    sock.sendall(encode({"jsonrpc": "2.0", "id": "h", "method": "hello", "params": identity}))
-    with sock.makefile("rb") as lines:
-        for line in lines:
-            message = decode(line)
-            if message.get("id") == "h":
-                return sock, message
-    raise ConnectionError("the connection closed before the hello was answered")
+    try:
+        sock.sendall(encode({"jsonrpc": "2.0", "id": "h", "method": "hello", "params": identity}))
+        with sock.makefile("rb") as lines:
+            for line in lines:
+                message = decode(line)
+                if message.get("id") == "h":
+                    return sock, message
+        raise ConnectionError("the connection closed before the hello was answered")
+    except BaseException:
+        sock.close()
+        raise
 
 
 def _closed_by_peer(sock: socket.socket) -> bool:
