@@ -14,7 +14,9 @@ import shutil
 import socket
 import subprocess
 import textwrap
+import threading
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -30,28 +32,71 @@ from sim_ctrl.runner.backends.docker import LABEL_NAMESPACE, DockerBackend, Dock
 AGENT = "sim-ctrl/agent:latest"
 SERVE = textwrap.dedent(
     """
-    import socket, sys
-    server = socket.create_server(("0.0.0.0", int(sys.argv[1])))
+    import socket, sys, threading
+    port, answer = int(sys.argv[1]), sys.argv[2]
+
+    def udp():  # names each source the first time a datagram of it arrives
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("0.0.0.0", port))
+        seen = set()
+        while True:
+            _, (source, _) = sock.recvfrom(64)
+            if source not in seen:
+                seen.add(source)
+                print("udp from", source, flush=True)
+
+    threading.Thread(target=udp, daemon=True).start()
+    server = socket.create_server(("0.0.0.0", port))
     while True:
         conn, _ = server.accept()
-        conn.sendall(sys.argv[2].encode() + b"\\n")
+        conn.sendall(answer.encode() + b"\\n")
         conn.close()
     """
 )
 PROBE = textwrap.dedent(
     """
-    import json, socket, sys
+    import json, socket, sys, threading, time
     results = {}
-    for target in sys.argv[1:]:
+
+    def one(target):
         host, port = target.rsplit(":", 1)
         try:
             with socket.create_connection((host, int(port)), timeout=2) as conn:
                 results[target] = conn.makefile().readline().strip() or "connected"
         except OSError as error:
             results[target] = "failed: " + type(error).__name__
-    print(json.dumps(results))
+
+    threads = [threading.Thread(target=one, args=(t,), daemon=True) for t in sys.argv[1:]]
+    for thread in threads:
+        thread.start()
+    end = time.monotonic() + 3  # a name nobody answers for takes 10 s to fail
+    for thread in threads:
+        thread.join(max(0, end - time.monotonic()))
+    print(json.dumps({t: results.get(t, "failed: no answer in 3 s") for t in sys.argv[1:]}))
     """
 )
+FLOOD = textwrap.dedent(
+    """
+    import socket, sys, time
+    end = time.monotonic() + float(sys.argv[1])
+    targets = [(t.rsplit(":", 1)[0], int(t.rsplit(":", 1)[1])) for t in sys.argv[2:]]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setblocking(False)
+    sent = 0
+    while time.monotonic() < end:  # a datagram to each target every millisecond
+        for target in targets:
+            try:
+                sock.sendto(b"x", target)
+                sent += 1
+            except OSError:
+                pass
+        time.sleep(0.001)
+    print(sent)
+    """
+)
+"""Sends a datagram to every target every millisecond for argv[1] seconds: a gap in
+the isolation of a few milliseconds (e.g. while the engine creates a network) lets some
+through, and SERVE names their source."""
 
 
 def pod(name: str, labels: dict[str, str], *containers: dict[str, Any]) -> dict[str, Any]:
@@ -93,7 +138,7 @@ POD_IP = [{"name": "POD_IP", "valueFrom": {"fieldRef": {"fieldPath": "status.pod
 
 
 def served_game(answer: str) -> list[dict[str, Any]]:
-    """A refbox stand-in behind Service refbox, a cyan pod serving too, an idle magenta pod."""
+    """A refbox stand-in behind Service refbox, a cyan and a magenta pod serving too."""
     return [
         REFBOX_SERVICE,
         pod("rcll-sim", SIM, python("refbox", SERVE, "4444", f"refbox of {answer}")),
@@ -102,7 +147,9 @@ def served_game(answer: str) -> list[dict[str, Any]]:
             team("cyan"),
             python("agent", SERVE, "5000", f"cyan of {answer}", env=POD_IP),
         ),
-        pod("agent-magenta", team("magenta"), python("agent", "import time; time.sleep(300)")),
+        pod(
+            "agent-magenta", team("magenta"), python("agent", SERVE, "5000", f"magenta of {answer}")
+        ),
     ]
 
 
@@ -171,13 +218,97 @@ def own_address() -> str:
 
 
 # ---- isolation -----------------------------------------------------------------------
-def test_a_team_reaches_its_refbox_only(
+FLOOD_SECONDS = 3.0
+"""Wall seconds every team pod floods every pod of both games in the isolation test."""
+PORTS = {"rcll-sim": 4444, "agent-cyan": 5000, "agent-magenta": 5000}
+"""Where each pod of `served_game` serves (TCP and UDP)."""
+
+
+def addresses(engine: DockerEngine, handle: DockerHandle, pod_name: str) -> list[str]:
+    """The pod's IPs, one per network it joined."""
+    networks = json.loads(
+        engine.docker(
+            "inspect", "--format", "{{json .NetworkSettings.Networks}}", handle.holder(pod_name)
+        )
+    )
+    return sorted(str(n["IPAddress"]) for n in networks.values())
+
+
+def heard_from(engine: DockerEngine, handle: DockerHandle, pod_name: str) -> set[str]:
+    """The source addresses of the datagrams the pod's server got (SERVE logs each)."""
+    logs = engine.docker("logs", container_id(handle, pod_name))
+    return {line.split()[-1] for line in logs.splitlines() if line.startswith("udp from")}
+
+
+def churn_networks(engine: DockerEngine, stop: threading.Event) -> int:
+    """Create and remove networks until `stop`, as other games on the engine do."""
+    made = 0
+    while not stop.is_set():
+        name = ns(f"sim-iso-churn-{made}")
+        engine.docker("network", "create", "--internal", name)
+        engine.docker("network", "rm", name)
+        made += 1
+    return made
+
+
+def test_no_team_reaches_the_other_team_or_game_while_networks_come_and_go(
     docker_engine: DockerEngine, backend: DockerBackend
 ) -> None:
-    first = backend.launch(served_game("A"), context(ns("sim-iso-a-1")))
-    second = backend.launch(served_game("B"), context(ns("sim-iso-b-1")))
-    cyan = pod_ip(docker_engine, first, "agent-cyan")
+    # Two games launched side by side; then every team pod sends datagrams to every pod
+    # of both games, every millisecond, while networks are created and removed on the
+    # engine (dockerd takes its FORWARD jump to the isolation rules out and puts it back
+    # for every network it creates: a team must not get through in that gap).
+    with ThreadPoolExecutor(2) as pool:
+        first, second = pool.map(
+            lambda game: backend.launch(game[0], context(ns(game[1]))),
+            [(served_game("A"), "sim-iso-a-1"), (served_game("B"), "sim-iso-b-1")],
+        )
     assert list(first.infra) == ["agent-cyan"]  # the other pods: their one container holds it
+    games = {"A": first, "B": second}
+    owner = {
+        address: (label, pod_name)
+        for label, handle in games.items()
+        for pod_name in PORTS
+        for address in addresses(docker_engine, handle, pod_name)
+    }
+    targets = [f"{address}:{PORTS[pod_name]}" for address, (_, pod_name) in owner.items()]
+    senders = [(label, pod_name) for label in games for pod_name in ("agent-cyan", "agent-magenta")]
+    stop = threading.Event()
+    with ThreadPoolExecutor(1) as side:
+        churned = side.submit(churn_networks, docker_engine, stop)
+        floods = [
+            subprocess.Popen(
+                [
+                    "docker",
+                    "exec",
+                    container_id(games[label], pod_name),
+                    "python3",
+                    "-c",
+                    FLOOD,
+                    str(FLOOD_SECONDS),
+                    *targets,
+                ],
+                env=docker_engine.env(),
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            for label, pod_name in senders
+        ]
+        sent = [flood.communicate(timeout=60)[0] for flood in floods]
+        stop.set()
+        assert churned.result() >= 1
+    assert all(int(count) > 0 for count in sent), sent
+    reached = {
+        (owner[source], (label, pod_name))
+        for label, handle in games.items()
+        for pod_name in PORTS
+        for source in heard_from(docker_engine, handle, pod_name)
+        if owner[source] != (label, pod_name)  # a pod's own datagrams to itself
+    }
+    assert reached == {((label, pod_name), (label, "rcll-sim")) for label, pod_name in senders}
+
+    # By name and by address over TCP: the own refbox only.
+    cyan = pod_ip(docker_engine, first, "agent-cyan")
     cyan_env = docker_engine.docker(
         "inspect", "--format", "{{json .Config.Env}}", container_id(first, "agent-cyan")
     )

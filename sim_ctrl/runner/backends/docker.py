@@ -9,9 +9,16 @@ only decides how to start, watch and stop them:
   machine). The sim pod (every pod that is not a team's) joins every network
   of its game, a team's pods only their own colour's, so a team reaches the
   refbox and nothing of the other team or of another game (the Docker
-  counterpart of a NetworkPolicy);
-- launch overlaps what the engine lets overlap: after the networks, each
-  pod on its own (its infra container starts while its containers are
+  counterpart of a NetworkPolicy). What isolates: the networks' bridges
+  have no IP address (`inhibit_ipv4`), so a container's default route leads
+  nowhere and the host routes no packet of a game's container to any other
+  network. dockerd's own isolation rules (DOCKER-ISOLATION-STAGE-1) are not
+  enough alone: dockerd takes the FORWARD chain's jump to them out and puts
+  it back each time it creates a network, anyone's, and on a host whose
+  FORWARD policy is ACCEPT (dockerd leaves it when IP forwarding was on
+  already) packets between networks pass in that gap;
+- launch overlaps what the engine lets overlap: the networks at once, then
+  each pod on its own (its infra container starts while its containers are
   created); teardown removes every container at once, then the networks;
 - a pod of several containers is an infra container that holds the pod's
   network namespace, its hostname and, on every network it joins, the
@@ -109,6 +116,10 @@ POLL_SECONDS = 0.05
 """Wall seconds between two looks at the game's container states in `wait`."""
 STORE_NAME_CHARS = 8
 """Hex digits of the store digest in object names (the labels carry all of it)."""
+NETWORK_OPTIONS = {"com.docker.network.bridge.inhibit_ipv4": "true"}
+"""Driver options of a game's networks: no IP address on the bridge (see the docstring)."""
+MIN_API_VERSION = (1, 41)
+"""The engine API the backend needs: Docker Engine 20.10 (bridge option inhibit_ipv4)."""
 SIM_IMAGES = frozenset({"sim-ctrl/rcll-sim", "sim-ctrl/agent", "sim-ctrl/controller"})
 """The project's images (scripts/build-images); `image_tag` applies to these only."""
 
@@ -309,7 +320,8 @@ class DockerBackend(Backend):
 
     # ---- launching ------------------------------------------------------------------
     def _launch(self, plan: pods.GamePlan, objects: list[Manifest], handle: DockerHandle) -> None:
-        """The networks, then each pod on its own: infra container, containers, start.
+        """The networks (at once), then each pod on its own: infra container, containers,
+        start.
 
         Every engine call waits on the engine, so independent calls overlap:
         each pod runs its own pipeline (create the infra container; start it
@@ -337,6 +349,7 @@ class DockerBackend(Backend):
                     network,
                     driver="bridge",
                     internal=True,
+                    options=NETWORK_OPTIONS,
                     labels=labels,
                     check_duplicate=True,
                 ),
@@ -394,11 +407,8 @@ class DockerBackend(Backend):
                     result.result()
 
         with ThreadPoolExecutor(max_workers=PARALLEL_CALLS) as pool:
-            # One network after the other, as before: an isolation probe once reached the
-            # other team's pod while networks were created side by side (cause not found;
-            # the engine serializes network creation anyway, so little is lost).
-            for network in wanted.values():
-                create_network(network)
+            for network_done in [pool.submit(create_network, n) for n in wanted.values()]:
+                network_done.result()
             for pod_done in [pool.submit(run_pod, pod) for pod in plan.pods]:
                 pod_done.result()
 
@@ -756,8 +766,13 @@ class DockerBackend(Backend):
                 result.result()
 
     def _remove_networks(self, networks: list[str]) -> None:
-        for network in networks:  # one after the other (see `_launch`)
-            self._remove_network(network)
+        if len(networks) < 2:
+            for network in networks:
+                self._remove_network(network)
+            return
+        with ThreadPoolExecutor(min(PARALLEL_CALLS, len(networks))) as pool:
+            for result in [pool.submit(self._remove_network, n) for n in networks]:
+                result.result()
 
     def _remove_network(self, network: str) -> None:
         try:
@@ -772,11 +787,20 @@ class DockerBackend(Backend):
         with self._lock:
             if self._api is None:
                 try:
-                    self._api = docker.APIClient(
+                    api = docker.APIClient(
                         base_url=self.base_url, version="auto", timeout=DOCKER_API_TIMEOUT_SECONDS
                     )
                 except (docker.errors.DockerException, requests.exceptions.RequestException) as e:
                     raise self._unreachable(e) from e
+                found = tuple(int(part) for part in str(api.api_version).split(".")[:2])
+                if found < MIN_API_VERSION:
+                    raise TemporaryError(
+                        f"the Docker engine at {self.base_url} speaks API {api.api_version}; "
+                        f"the docker backend needs {'.'.join(map(str, MIN_API_VERSION))} "
+                        "(Docker Engine 20.10 or later): upgrade it, or point DOCKER_HOST at "
+                        "a newer engine"
+                    )
+                self._api = api
             return self._api
 
     def _unreachable(self, error: Exception) -> TemporaryError:
