@@ -45,7 +45,7 @@ class Client:
     """One connection to the refbox: who it is (after hello), where its lockstep
     round stands, and its output, written in batches."""
 
-    writer: asyncio.StreamWriter
+    transport: asyncio.WriteTransport
     peer: str
     bucket: TokenBucket
     source: str = ""
@@ -60,7 +60,6 @@ class Client:
     follow: bool = True
     """A controller that follows the game (game_state, points); run-game does not."""
     awaiting_sync: bool = False
-    synced: asyncio.Event = field(default_factory=asyncio.Event)
     waited_in: _Round | None = None
     """The lockstep round waiting for this client's sync, if any."""
     synced_at: float = 0.0
@@ -117,13 +116,13 @@ class Client:
         if self.closed or not self.outbox:
             self.outbox.clear()
             return
-        if self.writer.transport.get_write_buffer_size() > MAX_WRITE_BUFFER:
+        if self.transport.get_write_buffer_size() > MAX_WRITE_BUFFER:
             log.warning("%s does not read its messages; dropping it", self.peer)
             self.abort()
             return
         data = b"".join(self.outbox)
         self.outbox.clear()
-        self.writer.write(data)
+        self.transport.write(data)
 
     def close(self) -> None:
         if not self.closed:
@@ -132,11 +131,10 @@ class Client:
             self.settle()
             if self.hello_timer is not None:
                 self.hello_timer.cancel()
-            self.writer.close()
+            self.transport.close()
 
     def settle(self) -> None:
         """The client synced or is gone: its round need not wait for it."""
-        self.synced.set()
         waited_in, self.waited_in = self.waited_in, None
         if waited_in is not None:
             waited_in.pending.discard(self)
@@ -148,4 +146,4 @@ class Client:
         client that does not read forever, and leak its socket."""
         self.outbox.clear()
         self.close()
-        self.writer.transport.abort()
+        self.transport.abort()

@@ -297,7 +297,6 @@ class Clock:
                     data = encoded
                 if wait and now >= client.sync_until:
                     client.awaiting_sync = True
-                    client.synced.clear()
                     due.append(client)
                     client.write_now(data)  # the sync is awaited next: write at once
                 else:

@@ -30,14 +30,13 @@ time out, and the report says so; its `skipped_steps` show how much.
 The parts: `client.py` (one connection and its output), `hello.py` (who may
 join: hello, keys, connection limits, rate limits), `clock.py` (lockstep
 rounds with the chess clock, realtime, sending each step's news); this module
-serves the connections, dispatches their requests, starts and finishes the
+serves the connections (`connection.py` reads them), dispatches their requests, starts and finishes the
 game. Run by the `rcll-refbox` command (`sim_ctrl.cli.refbox`) and the tests.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import secrets
@@ -47,9 +46,10 @@ from typing import Any
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.messages import is_number
 from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
-from sim_ctrl.protocol.wire import LineBuffer, WireError, decode, encode
+from sim_ctrl.protocol.wire import WireError, decode, encode
 from sim_ctrl.refbox.client import Client
 from sim_ctrl.refbox.clock import Clock
+from sim_ctrl.refbox.connection import Connection
 from sim_ctrl.refbox.guard import AcceptErrors, HelloThrottle, TokenBucket
 from sim_ctrl.refbox.hello import PENDING_GRACE, Hello
 from sim_ctrl.refbox.settings import RefboxSettings
@@ -68,7 +68,6 @@ log = logging.getLogger(__name__)
 HELLO = "hello"
 GAME_OVER = "game_over"
 POINTS = "points"
-READ_CHUNK = 64 * 1024
 CONTROL_KEY_BYTES = 16
 """Random bytes of a controller key the refbox draws itself (32 hex digits)."""
 TEAM_METHODS = frozenset(msg.REQUESTS)
@@ -114,7 +113,9 @@ class RefboxServer(Clock, Hello):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._t0 = 0.0
         self.report: dict[str, Any] | None = None
-        self._handlers: set[asyncio.Task[None]] = set()
+        self._connections: set[Connection] = set()
+        """Open connections (each one's `lost` is awaited at the end)."""
+        self._connection_of: dict[Client, Connection] = {}
         self._started_at: str | None = None
         self._points_told = 0
         self._spectators: dict[Client, SpectatorFeed] = {}
@@ -149,8 +150,9 @@ class RefboxServer(Clock, Hello):
             accept_errors.uninstall()
 
     async def _serve(self, ready: asyncio.Event | None) -> dict[str, Any]:
-        server = await asyncio.start_server(
-            self._serve_client, self.settings.host, self.settings.port, limit=READ_CHUNK
+        assert self._loop is not None
+        server = await self._loop.create_server(
+            lambda: Connection(self), self.settings.host, self.settings.port
         )
         self.port = server.sockets[0].getsockname()[1]
         log.info("refbox listening on %s:%d", self.settings.host, self.port)
@@ -176,13 +178,14 @@ class RefboxServer(Clock, Hello):
             server.close()
             for client in list(self.clients):
                 await self._drain(client)
-                if client.writer.transport.get_write_buffer_size():
+                if client.transport.get_write_buffer_size():
                     client.abort()  # it did not read its last messages in time
                 else:
                     client.close()
-            if self._handlers:
-                # Let each handler see its connection close rather than be cancelled.
-                await asyncio.wait(self._handlers, timeout=2.0)
+            open_connections = [c.lost for c in self._connections if not c.lost.done()]
+            if open_connections:
+                # Let each connection see its close (its socket is closed then).
+                await asyncio.wait(open_connections, timeout=2.0)
             await server.wait_closed()
         return report
 
@@ -294,75 +297,61 @@ class RefboxServer(Clock, Hello):
             for data in encoded:
                 client.send_encoded(data)
 
-    @staticmethod
-    async def _drain(client: Client) -> None:
+    async def _drain(self, client: Client) -> None:
         if client.closed:
             return
         client.flush()
-        if not client.writer.transport.get_write_buffer_size():
-            # All written: no drain (and no wait_for task), but still let the loop
-            # run once, so that what the client sent meanwhile is read before a
-            # close (closing with unread input resets the connection).
+        if not client.transport.get_write_buffer_size():
+            # All written: no drain, but still let the loop run once, so that what
+            # the client sent meanwhile is read before a close (closing with unread
+            # input resets the connection).
             await asyncio.sleep(0)
             return
-        with contextlib.suppress(ConnectionError, TimeoutError):
-            await asyncio.wait_for(client.writer.drain(), 1.0)
+        connection = self._connection_of.get(client)
+        if connection is not None:
+            await connection.drain(1.0)
 
     # ------------------------------------------------------------------
-    # Messages in
+    # Messages in (connection.py reads the lines and hands them here)
     # ------------------------------------------------------------------
-    async def _serve_client(
-        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
-    ) -> None:
-        task = asyncio.current_task()
-        if task is not None:
-            self._handlers.add(task)
-            task.add_done_callback(self._handlers.discard)
-        address = writer.get_extra_info("peername")
+    def _accepted(self, connection: Connection, transport: asyncio.Transport) -> Client:
+        """A new connection: its Client, counted among the clients, with a hello timer."""
+        address = transport.get_extra_info("peername")
         peer = str(address)
         source = str(address[0]) if isinstance(address, tuple) and address else peer
         assert self._loop is not None
-        bucket = TokenBucket(self.settings.rate_limit, self.settings.rate_burst, self._loop.time())
-        client = Client(writer, peer, bucket, source=source)
-        client.accepted_at = self._loop.time()
+        now = self._loop.time()
+        bucket = TokenBucket(self.settings.rate_limit, self.settings.rate_burst, now)
+        client = Client(transport, peer, bucket, source=source)
+        client.accepted_at = now
         self.clients.append(client)
+        self._connections.add(connection)
+        self._connection_of[client] = connection
+        connection.lost.add_done_callback(lambda _: self._connections.discard(connection))
         if self._pending_check is None:
             self._pending_check = self._loop.call_later(PENDING_GRACE, self._check_pending)
         client.hello_timer = self._loop.call_later(
             self.settings.hello_timeout, self._hello_overdue, client
         )
-        lines = LineBuffer(self.settings.max_line_bytes)
-        try:
-            while not client.closed:
-                data = await reader.read(READ_CHUNK)
-                if not data:
-                    break
-                for item in lines.feed(data):
-                    if client.unresponsive:  # any message: it is waited for again
-                        client.unresponsive = False
-                        log.info("%s (%s) is back", client.peer, client.team)
-                    if not client.role:
-                        delay = self.hello_throttle.delay(client.source, self._loop.time())
-                        if delay:
-                            await asyncio.sleep(delay)
-                            if client.closed:
-                                break
-                    self._receive_safely(client, item)
-                    if client.closed:
-                        break
-                # Answers go out now; the loop runs again at the next read anyway.
-                client.flush()
-                if not client.closed and client.writer.transport.get_write_buffer_size():
-                    await self._drain(client)
-        except (ConnectionError, asyncio.IncompleteReadError):
-            pass
-        finally:
-            client.close()
-            self._client_gone(client)
-            if not client.deferred:
-                # Requests it sent before closing are still applied with the step
-                # (`_apply_deferred` drops it then).
-                self._drop(client)
+        return client
+
+    def _back(self, client: Client) -> None:
+        """An unresponsive client sent something: it is waited for again."""
+        client.unresponsive = False
+        log.info("%s (%s) is back", client.peer, client.team)
+
+    def _now(self) -> float:
+        assert self._loop is not None
+        return self._loop.time()
+
+    def _gone(self, client: Client) -> None:
+        """The connection ended (once per connection)."""
+        self._connection_of.pop(client, None)
+        self._client_gone(client)
+        if not client.deferred:
+            # Requests it sent before closing are still applied with the step
+            # (`_apply_deferred` drops it then).
+            self._drop(client)
 
     def _receive_safely(self, client: Client, item: bytes | WireError) -> None:
         """Handle one line; whatever goes wrong is this line's error, not the game's."""
