@@ -1,6 +1,7 @@
 """Line framing of the refbox protocol (`sim_ctrl.protocol.wire`): encode,
 decode with its JSON-RPC error codes, and `LineBuffer` splitting a byte
-stream into lines, refusing over-long ones without losing the next line.
+stream into lines, refusing over-long ones without losing the next line;
+orjson and the stdlib's json give the same answers on random input.
 """
 
 from __future__ import annotations
@@ -8,8 +9,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol import wire
 from sim_ctrl.protocol.wire import DEFAULT_MAX_LINE_BYTES, LineBuffer, WireError, decode, encode
 
 
@@ -163,3 +167,59 @@ def test_two_too_long_lines_in_a_row_give_two_errors() -> None:
     out += buffer.feed(b"\nok\n")
     assert [type(item) for item in out] == [WireError, WireError, bytes]
     assert out[-1] == b"ok"
+
+
+# ---- orjson and the stdlib agree -------------------------------------------------
+json_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(min_value=-(2**70), max_value=2**70)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=12),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner),
+    max_leaves=10,
+)
+
+
+def _stdlib_answer(line: bytes) -> tuple[str, object]:
+    try:
+        return ("message", wire._stdlib_decode(line))
+    except WireError as error:
+        return ("error", error.code)
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=list(HealthCheck))
+@given(
+    st.dictionaries(st.text(max_size=6), json_values, max_size=4).map(
+        lambda d: json.dumps(d).encode()
+    )
+    | st.binary(max_size=60)
+    | st.from_regex(rb"\A\{\"n\": ?-?[0-9]{1,25}(\.[0-9]{1,25})?([eE][-+]?[0-9]{1,3})?\}\Z")
+    | st.text(max_size=40).map(lambda t: t.encode("utf-8", "surrogatepass"))
+)
+def test_decode_reads_what_the_stdlib_reads_and_refuses_what_it_refuses(line: bytes) -> None:
+    kind, expected = _stdlib_answer(line)
+    try:
+        message: object = decode(line)
+    except WireError as error:
+        # decode may refuse what parses (not an object, a bad id): never the reverse.
+        assert kind == "message" or error.code == expected
+        return
+    assert kind == "message"
+    assert isinstance(expected, dict)
+    expected.pop("jsonrpc", None)
+    assert json.dumps(message) == json.dumps(expected)  # NaN == NaN here, and types match
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.dictionaries(st.text(max_size=6), json_values, max_size=4))
+def test_encode_writes_what_the_stdlib_writes(message: dict[str, object]) -> None:
+    try:
+        reference = wire._stdlib_encode(message)
+    except ValueError:
+        with pytest.raises(ValueError):
+            encode(message)
+        return
+    data = encode(message)
+    assert data.endswith(b"\n") and data.count(b"\n") == 1
+    assert json.dumps(json.loads(data)) == json.dumps(json.loads(reference))

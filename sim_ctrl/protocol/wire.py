@@ -9,12 +9,20 @@ number in range or null: those are answered with id null). `LineBuffer`
 splits a byte stream into lines and refuses lines longer than a limit
 without losing the lines after it. Used by the refbox
 server and by the client SDK.
+
+orjson does the work (a round's messages are most of a lockstep game's
+cost in Python); whatever orjson refuses or would write differently goes
+through the stdlib's `json`, so every answer, and every error, is the one
+the stdlib gives (tests/test_wire.py compares the two on random input).
 """
 
 from __future__ import annotations
 
 import json
+import re
 from typing import Any
+
+import orjson
 
 from sim_ctrl.protocol import messages as msg
 
@@ -36,14 +44,33 @@ class WireError(Exception):
 def encode(message: dict[str, Any]) -> bytes:
     """One line of strict JSON.
 
+    orjson writes it; what orjson would write differently from the stdlib's
+    `json.dumps` (NaN and infinities, which it writes as null; integers
+    beyond 64 bits and non-string keys, which it refuses; non-ASCII text,
+    which it does not escape) goes through the stdlib encoder, so the bytes
+    are those of `json.dumps(..., separators=(",", ":"), allow_nan=False)`
+    but for the spelling of some floats (0.00001 for 1e-05: the same number).
+
     Raises:
         ValueError: the message holds NaN or an infinity (not JSON).
     """
+    if isinstance(message, dict) and "jsonrpc" not in message:
+        try:
+            body = orjson.dumps(message)
+        except TypeError:
+            pass
+        else:
+            if body.isascii() and b"null" not in body:
+                # The version spliced in front: the same bytes as encoding a copy
+                # with "jsonrpc" first, without the copy.
+                return _VERSION_BYTES + body[1:] + b"\n" if len(body) > 2 else _EMPTY
+    return _stdlib_encode(message)
+
+
+def _stdlib_encode(message: dict[str, Any]) -> bytes:
     if not isinstance(message, dict) or "jsonrpc" in message:
         line = _ENCODER.encode({"jsonrpc": "2.0", **message})
     else:
-        # The version spliced in front: the same bytes as encoding a copy with
-        # "jsonrpc" first, without the copy (every message of a game comes here).
         body = _ENCODER.encode(message)
         line = _VERSION + body[1:] if len(body) > 2 else _VERSION[:-1] + "}"
     return (line + "\n").encode()
@@ -52,6 +79,9 @@ def encode(message: dict[str, Any]) -> bytes:
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 """One encoder for every message: `json.dumps` with options builds a new one per call."""
 _VERSION = '{"jsonrpc":"2.0",'
+_VERSION_BYTES = _VERSION.encode()
+_EMPTY = b'{"jsonrpc":"2.0"}\n'
+_LONG_NUMBER = re.compile(rb"[0-9]{19}")
 
 
 def decode(line: bytes) -> dict[str, Any]:
@@ -61,12 +91,14 @@ def decode(line: bytes) -> dict[str, Any]:
         WireError: not UTF-8 JSON (-32700) or not an object (-32600).
     """
     try:
-        message = json.loads(line.decode("utf-8"))
-    except RecursionError as error:
-        raise WireError(msg.PARSE_ERROR, "invalid JSON: nested too deeply") from error
-    except (UnicodeDecodeError, ValueError) as error:
-        # ValueError covers JSONDecodeError and integers of more than 4300 digits.
-        raise WireError(msg.PARSE_ERROR, f"invalid JSON: {str(error)[:200]}") from error
+        # orjson reads an integer beyond 64 bits as a float: such lines (and any
+        # with a number of 19 digits or more) are the stdlib's to read.
+        message = _stdlib_decode(line) if _LONG_NUMBER.search(line) else orjson.loads(line)
+    except orjson.JSONDecodeError:
+        # What orjson refuses the stdlib may read (NaN, Infinity, lone
+        # surrogates), or it says how the line is broken: either way the
+        # answer is the stdlib's.
+        message = _stdlib_decode(line)
     if not isinstance(message, dict):
         raise WireError(
             msg.INVALID_REQUEST, "a message is a JSON object (batches are not supported)"
@@ -85,6 +117,16 @@ def decode(line: bytes) -> dict[str, Any]:
         raise WireError(msg.INVALID_REQUEST, 'jsonrpc must be "2.0"', message.get("id"))
     message.pop("jsonrpc", None)
     return message
+
+
+def _stdlib_decode(line: bytes) -> Any:
+    try:
+        return json.loads(line.decode("utf-8"))
+    except RecursionError as error:
+        raise WireError(msg.PARSE_ERROR, "invalid JSON: nested too deeply") from error
+    except (UnicodeDecodeError, ValueError) as error:
+        # ValueError covers JSONDecodeError and integers of more than 4300 digits.
+        raise WireError(msg.PARSE_ERROR, f"invalid JSON: {str(error)[:200]}") from error
 
 
 def _depth(value: Any) -> int:
