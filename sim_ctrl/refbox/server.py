@@ -29,9 +29,10 @@ time out, and the report says so; its `skipped_steps` show how much.
 
 The parts: `client.py` (one connection and its output), `hello.py` (who may
 join: hello, keys, connection limits, rate limits), `clock.py` (lockstep
-rounds with the chess clock, realtime, sending each step's news); this module
-serves the connections (`connection.py` reads them), dispatches their requests, starts and finishes the
-game. Run by the `rcll-refbox` command (`sim_ctrl.cli.refbox`) and the tests.
+rounds with the chess clock, realtime, sending each step's news),
+`connection.py` (reading a connection's lines); this module serves the
+connections, dispatches their requests, starts and finishes the game. Run by
+the `rcll-refbox` command (`sim_ctrl.cli.refbox`) and the tests.
 """
 
 from __future__ import annotations
