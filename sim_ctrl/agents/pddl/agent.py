@@ -7,7 +7,9 @@ slide), or clear a machine a failed plan left PREPARED.
 
 Planning. The goal, the world state and the agent's own bookkeeping (the
 knowledge base of ROSPlan) become a PDDL problem over ``domain.pddl``
-(`problem.py`) for that robot; pyperplan plans it in process (`planner.py`).
+(`problem.py`) for that robot; it is planned in process (`planner.py`: pyperplan's
+greedy best-first search with FF, computed by the agent's own faster grounder
+and search, which find pyperplan's plan).
 
 Dispatch. The robot's task coroutine runs the plan step by step:
 

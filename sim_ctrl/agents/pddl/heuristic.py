@@ -1,6 +1,9 @@
 """The FF heuristic with tie-breaking that does not follow the string hash seed.
 
-`planner.Planner` uses `OrderedFF` (heuristic name "hff"). pyperplan's own
+`planner.Planner` uses `OrderedFF` (heuristic name "hff") with pyperplan's
+searches; for its default search (greedy best-first) it runs
+`search.FastFF`, the same values and relaxed plans computed faster, which
+tests/test_pddl_fast.py compares with this class. pyperplan's own
 `hFFHeuristic` iterates sets and frozensets of fact strings: the facts of a
 state, an operator's add effects, the goals. Facts of equal distance are
 queued in that order, and the first achiever found for a fact is the one its
