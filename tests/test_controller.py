@@ -21,7 +21,7 @@ import pytest
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.config import default_templates_dir
-from sim_ctrl.errors import TemporaryError
+from sim_ctrl.errors import StoreError, TemporaryError
 from sim_ctrl.jobs.model import Claim, Job, JobState, TemplateParameter
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job
@@ -326,3 +326,135 @@ def test_a_lost_lease_abandons_the_game_without_touching_the_job(store: JobStore
     job = store.get(claim.job.name)
     assert job is not None and job.status is JobState.RUNNING and job.claimed_by == "thief"
     assert job.tries == 2 and store.report(job.name) is None
+
+
+# ---- the claim's heartbeat -------------------------------------------------------------
+class Slow(Backend):
+    """The local backend (real game processes) with a launch and a teardown that take
+    longer, as the Docker backend's do under load."""
+
+    def __init__(
+        self,
+        *,
+        launch_seconds: float = 0.0,
+        teardown_seconds: float = 0.0,
+        events: list[str] | None = None,
+    ):
+        self.inner = LocalBackend()
+        self.launch_seconds = launch_seconds
+        self.teardown_seconds = teardown_seconds
+        self.events = [] if events is None else events
+        """Gets "teardown" when the teardown starts."""
+
+    def launch(self, objects: list[Manifest], context: GameContext) -> Handle:
+        time.sleep(self.launch_seconds)
+        return self.inner.launch(objects, context)
+
+    def wait(self, handle: Handle, sufficient_containers: list[str], timeout: float) -> WaitOutcome:
+        return self.inner.wait(handle, sufficient_containers, timeout)
+
+    def logs(self, handle: Handle, pod: str, container: str) -> str:
+        return self.inner.logs(handle, pod, container)
+
+    def teardown(self, handle: Handle) -> None:
+        self.events.append("teardown")
+        self.inner.teardown(handle)
+        time.sleep(self.teardown_seconds)
+
+
+def recorded(store: JobStore, monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Each heartbeat as it is sent ("beat") and each complete as it returns, in order."""
+    events: list[str] = []
+    heartbeat, complete = store.heartbeat, store.complete
+
+    def beat(*args: Any, **kwargs: Any) -> bool:
+        events.append("beat")
+        return heartbeat(*args, **kwargs)
+
+    def completed(*args: Any, **kwargs: Any) -> bool:
+        answer = complete(*args, **kwargs)
+        events.append(f"complete {answer}")
+        return answer
+
+    monkeypatch.setattr(store, "heartbeat", beat)
+    monkeypatch.setattr(store, "complete", completed)
+    return events
+
+
+def test_no_heartbeat_after_the_job_is_completed_nor_a_lost_claim_warned(
+    store: JobStore, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    # A teardown of many heartbeat intervals (the Docker backend's under load): the beats
+    # used to go on through it, the store refused them (the job was completed) and the
+    # runner warned "the claim is no longer ours" for a game it had completed.
+    claim = claim_one(store)
+    events = recorded(store, monkeypatch)
+    outcome = run_job(
+        store,
+        claim,
+        AdjustedRenderer(short_game),
+        Slow(teardown_seconds=1.0, events=events),
+        options(heartbeat_seconds=0.05),
+    )
+    assert outcome.result is Result.COMPLETED, outcome.reason
+    assert "beat" in events  # it beat during the game
+    # and had stopped before the teardown (20 intervals long) began
+    assert "complete True" in events and events[-1] == "teardown", events[-4:]
+    assert "no longer ours" not in caplog.text
+
+
+def test_a_launch_longer_than_the_lease_keeps_the_claim(store: JobStore) -> None:
+    # The heartbeat runs beside a launch that blocks longer than the lease: no other
+    # runner gets the job meanwhile, and the game is completed once.
+    claim = claim_one(store)
+    lease = 3.0
+    taken: list[Claim | None] = []
+    done = threading.Event()
+
+    def other_runner() -> None:
+        while not done.wait(0.1):
+            taken.append(store.claim("other", lease_seconds=10.0, retry_backoff_seconds=0.0))
+
+    thief = threading.Thread(target=other_runner)
+    thief.start()
+    try:
+        outcome = run_job(
+            store,
+            claim,
+            AdjustedRenderer(short_game),
+            Slow(launch_seconds=lease + 1.0),
+            options(lease_seconds=lease, heartbeat_seconds=0.1),
+        )
+    finally:
+        done.set()
+        thief.join()
+    assert outcome.result is Result.COMPLETED, outcome.reason
+    assert len(taken) > 10 and not any(taken)
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.COMPLETED and job.tries == 1
+
+
+def test_a_claim_taken_while_the_heartbeat_could_not_reach_the_store_is_never_completed(
+    store: JobStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The heartbeat fails (the store is locked, say) longer than the lease; another runner
+    # takes the job; the game ends before anything notices. Its report is dropped, the
+    # outcome says why (lost, counted in the run's summary), the other runner's try stands.
+    claim = claim_one(store)
+
+    def unreachable(*args: Any, **kwargs: Any) -> bool:
+        raise StoreError("database is locked")
+
+    monkeypatch.setattr(store, "heartbeat", unreachable)
+    taken = store.claim(
+        "thief", lease_seconds=10.0, retry_backoff_seconds=0.0, now=time.time() + 11
+    )
+    assert taken is not None and taken.job.name == claim.job.name
+    outcome = run_job(
+        store, claim, AdjustedRenderer(short_game), LocalBackend(), options(heartbeat_seconds=0.05)
+    )
+    assert outcome.result is Result.LOST
+    assert outcome.reason == "the claim was taken over before the report was stored"
+    job = store.get(claim.job.name)
+    assert job is not None and job.status is JobState.RUNNING and job.claimed_by == "thief"
+    assert store.report(job.name) is None and job.tries == 2

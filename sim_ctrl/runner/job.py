@@ -236,7 +236,9 @@ def run_job(
         timings.collect = time.perf_counter() - started
 
         started = time.perf_counter()
+        heartbeat.settle()
         stored = store.complete(job.name, claim.token, report)
+        heartbeat.stop()  # the job is settled: no lease to keep during the teardown
         timings.store = time.perf_counter() - started
         if stored:
             outcome.result = Result.COMPLETED
@@ -251,7 +253,9 @@ def run_job(
         log.error("%s: game abandoned: %s", job.name, error)
     except _Interrupted as stop:
         outcome.interrupted = True
-        _record_failure(store, claim, outcome, f"interrupted: the runner was stopped ({stop})")
+        _record_failure(
+            store, claim, outcome, f"interrupted: the runner was stopped ({stop})", heartbeat
+        )
     except Exception as error:
         permanent = isinstance(error, JOB_ERRORS)
         if permanent:
@@ -265,7 +269,7 @@ def run_job(
         else:
             log.exception("%s: unexpected error", job.name)
             reason = f"internal error: {type(error).__name__}: {error}"
-        _record_failure(store, claim, outcome, reason, permanent=permanent)
+        _record_failure(store, claim, outcome, reason, heartbeat, permanent=permanent)
     finally:
         if handle is not None:
             started = time.perf_counter()
@@ -287,11 +291,18 @@ def run_job(
 
 
 def _record_failure(
-    store: JobStore, claim: Claim, outcome: JobOutcome, reason: str, *, permanent: bool = False
+    store: JobStore,
+    claim: Claim,
+    outcome: JobOutcome,
+    reason: str,
+    heartbeat: _Heartbeat,
+    *,
+    permanent: bool = False,
 ) -> None:
     reason = _shorten(reason, REASON_MAX_CHARS)
     outcome.reason = reason
     started = time.perf_counter()
+    heartbeat.settle()
     try:
         state = store.fail(claim.job.name, claim.token, reason, permanent=permanent)
     except StoreError as error:  # also StoreGoneError: nothing can be recorded
@@ -299,6 +310,7 @@ def _record_failure(
         outcome.result = Result.LOST
         return
     finally:
+        heartbeat.stop()
         outcome.timings.store = time.perf_counter() - started
     if state is None:
         outcome.result = Result.LOST
@@ -496,6 +508,13 @@ class _Heartbeat(threading.Thread):
     enough for a few misses); a refused heartbeat means the claim is gone:
     `lost` is set and the game is abandoned. So it is when the store itself
     is gone (`StoreGoneError`, kept in `gone`).
+
+    `run_job` calls `settle` just before it records the job's outcome
+    (complete or fail) and `stop` right after, before the teardown: a beat
+    that reaches the store after the outcome is refused (the job is no longer
+    running under this claim), and that refusal is the outcome, not a lost
+    claim. (Beating on through the teardown made such refusals warn "the claim
+    is no longer ours" for games that were completed.)
     """
 
     def __init__(self, store: JobStore, claim: Claim, lease: float, interval: float):
@@ -507,9 +526,10 @@ class _Heartbeat(threading.Thread):
         self.lost = threading.Event()
         self.gone: StoreGoneError | None = None
         self._stopped = threading.Event()
+        self._settling = threading.Event()
 
     def run(self) -> None:
-        while not self._stopped.wait(self.interval):
+        while not self._stopped.wait(self.interval) and not self._settling.is_set():
             try:
                 alive = self.store.heartbeat(self.claim.job.name, self.claim.token, self.lease)
             except StoreGoneError as error:
@@ -521,9 +541,15 @@ class _Heartbeat(threading.Thread):
                 log.warning("%s: heartbeat failed: %s", self.claim.job.name, error)
                 continue
             if not alive:
-                log.warning("%s: the claim is no longer ours", self.claim.job.name)
-                self.lost.set()
+                if not self._settling.is_set():  # else: our own complete or fail came first
+                    log.warning("%s: the claim is no longer ours", self.claim.job.name)
+                    self.lost.set()
                 return
+
+    def settle(self) -> None:
+        """The job's outcome is about to be recorded: a refused beat from now on ends
+        the beats without calling the claim lost."""
+        self._settling.set()
 
     def stop(self) -> None:
         self._stopped.set()
