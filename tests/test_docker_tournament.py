@@ -261,3 +261,66 @@ def test_a_team_fragment_brings_its_own_image_and_command(
     assert report is not None and report["teams"] == ["robots", "idle"]
     assert json.dumps(report)  # a complete, stored report
     assert os.environ.get("SIM_CTRL_IMAGE_TAG") == on_engine.image_tag
+
+
+def test_two_job_stores_with_the_same_tournament_play_side_by_side_on_one_engine(
+    on_engine: DockerEngine, tmp_path: Path
+) -> None:
+    # Two stores, the same tournament (the same job names, so the same namespaces), two
+    # run-sim-jobs at once on one engine: the store digest in every object name keeps
+    # their games apart. Realtime games of ~3 s, so that the same job plays in both.
+    realtime = ["--time-mode", "realtime", "--time-scale", "20"]
+    templates = templates_copy(
+        tmp_path, [*realtime, "--rule", "production_time=60", "--rule", "overtime=0"]
+    )
+    renderer = TemplateRenderer(templates)
+    paths = [tmp_path / "one.sqlite", tmp_path / "two.sqlite"]
+    stores = [open_store(str(path)) for path in paths]
+    try:
+        for target in stores:
+            assert len(create_tournament(target, renderer, T, ["greedy", "idle"], 1, seed=8)) == 2
+        digests = {store_digest(target) for target in stores}
+        assert len(digests) == 2
+        options = ["--templates", str(templates), "--backend", "docker", "--parallel", "2"]
+        runners = [
+            subprocess.Popen(
+                [str(RUN_SIM_JOBS), "--db", str(path), *options, "--no-progress"],
+                env=on_engine.env(),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+            for path in paths
+        ]
+        both: set[str] = set()
+        deadline = time.monotonic() + WAIT
+        while any(runner.poll() is None for runner in runners) and both != digests:
+            assert time.monotonic() < deadline, "the runners did not end"
+            seen = on_engine.docker(
+                "ps",
+                "--filter",
+                f"label=sim-ctrl/job-name={T}:000001:greedy-vs-idle",
+                "--format",
+                '{{.Label "sim-ctrl/store"}}',
+            ).split()
+            if set(seen) >= digests:
+                both = digests
+            time.sleep(0.1)
+        outputs = [runner.communicate(timeout=WAIT)[0] for runner in runners]
+        assert [runner.returncode for runner in runners] == [0, 0], outputs
+        assert both == digests  # the same job's game ran in both stores at once
+        for target in stores:
+            jobs = target.list_jobs(tournament=T)
+            assert [(job.status, job.tries) for job in jobs] == [(JobState.COMPLETED, 1)] * 2
+            reports = target.reports(T)
+            assert [reports[job.name]["teams"] for job in jobs] == [
+                ["greedy", "idle"],
+                ["idle", "greedy"],
+            ]
+        for digest in digests:
+            label = f"label=sim-ctrl/store={digest}"
+            assert on_engine.docker("ps", "-aq", "--filter", label).split() == []
+            assert on_engine.docker("network", "ls", "-q", "--filter", label).split() == []
+    finally:
+        for target in stores:
+            target.close()
