@@ -19,7 +19,10 @@ only decides how to start, watch and stop them:
   already) packets between networks pass in that gap;
 - launch overlaps what the engine lets overlap: the networks at once, then
   each pod on its own (its infra container starts while its containers are
-  created); teardown removes every container at once, then the networks;
+  created); teardown removes every container at once, then the networks
+  (each game makes its own: a network's labels are fixed when it is made, so
+  a pooled one would still name the game that made it, and `cleanup` or a
+  leftover's removal would take it, and its containers, from a later game);
 - a pod of several containers is an infra container that holds the pod's
   network namespace, its hostname and, on every network it joins, the
   aliases of every Service whose selector matches it (all DNS forms:
