@@ -418,13 +418,18 @@ def test_auto_start_waits_for_a_central_client_or_every_robot() -> None:
 
 # ---- misbehaving clients ------------------------------------------------------------
 def test_garbage_bytes_do_not_stop_the_game() -> None:
-    with running_refbox(rules=SHORT_GAME) as box:
-        cyan = box.client(CYAN, autosync=True)
+    # The game waits at its first step for cyan's sync while the garbage goes in: a
+    # lockstep game runs as fast as its clients answer, so a test thread that races
+    # it (a loaded machine can stall it for a second) may see the game end first.
+    with running_refbox(rules=SHORT_GAME, step_timeout=WAIT) as box:
+        cyan = box.client(CYAN)
         box.agent("greedy", MAGENTA)
+        held_at = cyan.next_step()
         for garbage in (b"\x00\x01\x02\n", b"\xff" * 300 + b"\n", b"}{][\n", b"\r\n\r\n", b"42\n"):
             cyan.send_raw(garbage)
         wait_until(lambda: len(cyan.errors()) >= 4, what="four error responses")
-        assert cyan.result("sync")["game_time"] >= 0
+        assert cyan.result("sync")["game_time"] == held_at
+        cyan.start_autosync()
         report = finish(box)
     codes = [e["code"] for e in cyan.errors()]
     assert codes == [msg.PARSE_ERROR] * 3 + [msg.INVALID_REQUEST]
@@ -616,9 +621,14 @@ def test_a_connection_that_sends_nothing_does_not_hold_up_the_game() -> None:
 
 
 def test_a_flood_of_requests_is_rate_limited() -> None:
-    with running_refbox(rules=SHORT_GAME, rate_burst=50.0, rate_limit=1000.0) as box:
-        cyan = box.client(CYAN, autosync=True)
+    # 50 tokens and 50 more a second: 500 requests at once are limited unless the
+    # refbox takes 9 s over them. The game waits at cyan's step meanwhile (racing a
+    # lockstep game, a stalled test thread may see it end before the answers came).
+    limits = {"rate_burst": 50.0, "rate_limit": 50.0}
+    with running_refbox(rules=SHORT_GAME, step_timeout=WAIT, **limits) as box:
+        cyan = box.client(CYAN)
         box.client(MAGENTA, autosync=True)
+        cyan.next_step()
         flood = b"".join(
             json.dumps(
                 {"method": "search_path", "params": {"from": "C-BS-I", "to": "C-DS-I"}, "id": i}
@@ -635,10 +645,44 @@ def test_a_flood_of_requests_is_rate_limited() -> None:
         limited = [m for m in answers if error_code(m) == msg.RATE_LIMITED]
         assert limited and len(limited) < 500
         assert "rate limit" in limited[0]["error"]["message"]
-        time.sleep(0.05)  # the bucket refills
+        time.sleep(0.05)  # at least two tokens refill
         assert cyan.result("search_path", {"from": "C-BS-I", "to": "C-DS-I"})["path"]
+        cyan.start_autosync()  # its syncs are free (next test): the game runs on
         report = finish(box)
     assert status(report, "CYAN") == "OK"
+    assert report["agents"]["CYAN"]["skipped_steps"] == 0
+
+
+def test_the_sync_a_step_waits_for_is_not_rate_limited_but_any_other_sync_is() -> None:
+    # Three tokens, none refilled in the game's wall time: the hello and two requests
+    # spend them. Charged, the syncs would be refused and every step skipped.
+    limits = {"rate_burst": 3.0, "rate_limit": 1 / 600}
+    with running_refbox(rules=SHORT_GAME, step_timeout=WAIT, **limits) as box:
+        cyan = box.client(CYAN)
+        box.client(MAGENTA, autosync=True)
+        held_at = cyan.next_step()
+        for _ in range(2):
+            assert cyan.result("search_path", {"from": "C-BS-I", "to": "C-DS-I"})["path"]
+        assert error_code(cyan.call("get_pairwise_costs", {"nodes": ["C-BS-I"]})) == (
+            msg.RATE_LIMITED
+        )
+        # The first sync answers the step; the second, in the same write, finds
+        # nothing waiting for it and pays like any request: there is no token left.
+        cyan.send_raw(
+            json.dumps({"method": "sync", "id": "s1"}).encode()
+            + b"\n"
+            + json.dumps({"method": "sync", "id": "s2"}).encode()
+            + b"\n"
+        )
+        assert cyan.response("s1")["result"]["game_time"] == held_at
+        assert error_code(cyan.response("s2")) == msg.RATE_LIMITED
+        cyan.start_autosync()
+        report = finish(box)
+    assert status(report, "CYAN") == "OK"
+    assert report["agents"]["CYAN"]["skipped_steps"] == 0
+    # Two refusals, and a third when start_autosync's sync came after the reader's.
+    assert set(report["agents"]["CYAN"]["rejected"]["by_code"]) == {str(msg.RATE_LIMITED)}
+    assert len(cyan.steps()) > 50  # every one of them synced for free
 
 
 def test_a_client_that_never_reads_is_dropped_and_the_game_ends(

@@ -389,7 +389,12 @@ class RefboxServer(Clock, Hello):
                 return  # a response from the client: nothing asked it
             self._refuse(client, request_id, msg.INVALID_REQUEST, "a request needs a method")
             return
-        if not self._take_token(client):
+        # A sync while the refbox waits for one is free: it is how lockstep moves on,
+        # and charging it let a team's own requests stall its game (each refused sync
+        # a skipped step). It opens no flood: a valid one ends the wait (the next pays),
+        # and a bad one costs the refbox no more than refusing it here would.
+        answers_step = method == msg.SYNC and client.awaiting_sync
+        if not answers_step and not self._take_token(client):
             self._refuse(client, request_id, msg.RATE_LIMITED, "rate limit exceeded; slow down")
             return
         if method == HELLO:
