@@ -98,14 +98,16 @@ POISON_LINES: list[tuple[bytes, int]] = [
 def test_no_line_a_team_sends_ends_the_game_or_the_refbox(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=5.0) as box:
-        cyan = box.client(CYAN, autosync=True)
+    # Cyan syncs by hand: the game waits at its step while the lines go in (racing
+    # a lockstep game, a stalled test thread could see it end first).
+    with running_refbox(rules=SHORT_GAME, step_timeout=WAIT) as box:
+        cyan = box.client(CYAN)
         box.agent("greedy", MAGENTA)
-        cyan.next_step()
         huge = 'drive_into_field{team="CYAN", wait=' + "9" * 400 + "}"
-        overflow = cyan.call("exec_skill", {"robot": "C-R1", "skill": huge})
+        (overflow,) = cyan.play_step(("exec_skill", {"robot": "C-R1", "skill": huge}))
         assert code_of(overflow) == msg.INVALID_PARAMS
         assert "'wait' must be a number of seconds" in overflow["error"]["message"]
+        held_at = cyan.next_step()
         for line, code in POISON_LINES:
             seen = len(cyan.messages)
             cyan.send_raw(line + b"\n")
@@ -124,6 +126,8 @@ def test_no_line_a_team_sends_ends_the_game_or_the_refbox(
             assert code_of(failed) == msg.INTERNAL_ERROR
         # The connection still works, and so does the rest of the game.
         assert cyan.result("get_pairwise_costs", {"nodes": ["C-BS-I", "C-DS-I"]})["costs"]
+        assert cyan.steps()[-1] == held_at, "the game went on without cyan's sync"
+        cyan.start_autosync()
         report = finish(box)
     tracebacks = [r for r in caplog.records if r.exc_info and "search_path" in r.getMessage()]
     assert len(tracebacks) == 1

@@ -27,6 +27,8 @@ PRODUCTION = 200.0
 """Game seconds of production: enough for greedy MAGENTA to score."""
 RULES = {"production_time": PRODUCTION, "overtime": 10.0}
 SEED = 7
+FOREVER = 1e9
+"""A game time after every game: `sync until` it, and the refbox stops waiting."""
 TEAM_EVENT_KINDS = ("skill", "drive", "prepare", "prepare_lost", "off_limits")
 """The events a team's requests cause: what RefboxSettings.max_team_events caps."""
 
@@ -184,33 +186,34 @@ def test_a_hello_beyond_the_teams_connection_limit_is_refused() -> None:
         box.stop()
 
 
-def test_reconnecting_thousands_of_times_does_not_grow_the_client_list() -> None:
-    cycles = 300
-    rules = {"production_time": 900.0}  # long enough for every cycle
+def test_reconnecting_again_and_again_does_not_grow_the_client_list() -> None:
+    steps, per_step = 10, 10
+    cycles = steps * per_step
+    rules = {"production_time": 900.0}
     idle = game_against_idle(rules)
-    with running_refbox(rules=rules, seed=SEED, step_timeout=5.0) as box:
+    # CYAN's own connection paces the game: at each of its first steps it reconnects
+    # a few times, then syncs. The game waits for it, so every cycle happens while the
+    # game runs whatever the load (racing a free-running game, a slow test thread
+    # got fewer in, or saw the game end during a hello).
+    with running_refbox(rules=rules, seed=SEED, step_timeout=WAIT) as box:
         box.agent("greedy", MAGENTA)
-        box.agent("idle", CYAN)
+        cyan = box.client(CYAN)
         largest = 0
-        done = 0
-        in_flight = 0  # a last hello the game's end cut off: counted by the refbox or not
-        while done < cycles and box.running:
-            try:
+        for _ in range(steps):
+            cyan.next_step()
+            for _ in range(per_step):
                 sock, answer = _hello(box.port, CYAN)
-            except OSError:
-                in_flight = 1  # the game ended (its socket closed) during this hello
-                break
-            sock.close()
-            if "result" not in answer:
-                break
-            done += 1
-            largest = max(largest, len(box.server.clients))
+                sock.close()
+                assert "result" in answer, answer
+                largest = max(largest, len(box.server.clients))
+            cyan.sync()
+        cyan.sync(until=FOREVER)  # like the idle agent: nobody waits for CYAN from now on
         report = finish(box)
-    assert done >= 100, done  # cycles while the game ran (its length depends on the load)
-    # MAGENTA's agent, CYAN's agent, and at most the one connection being closed.
+    # MAGENTA's agent, CYAN's two, and at most the one connection being closed.
     assert largest <= 4, largest
-    assert done + 1 <= report["agents"]["CYAN"]["clients"] <= done + 1 + in_flight
+    assert report["agents"]["CYAN"]["clients"] == cycles + 1
     assert report["agents"]["CYAN"]["status"] == "OK"
+    assert report["agents"]["CYAN"]["skipped_steps"] == 0
     assert magenta_points(report) == magenta_points(idle)
 
 
