@@ -6,7 +6,8 @@ thread with its own asyncio loop and yields a `RefboxThread`; the test talks
 to it over real sockets with `LineClient` (a reader thread collects every
 message; with `autosync` it answers each `step` with `sync`, as an agent
 does) or with the SDK (`AgentThread` runs `run_agent`). Everything a test
-waits for is bounded by `WAIT` wall seconds, and leaving the `with` block
+waits for is bounded by `WAIT` wall seconds (a whole game: a stall of its
+clock that long, see `RefboxThread.join`), and leaving the `with` block
 closes the clients and stops the server, so a failing test cannot hang the
 suite. Used by tests/test_refbox.py and tests/test_refbox_processes.py.
 """
@@ -32,6 +33,9 @@ from sim_ctrl.refbox.settings import RefboxSettings
 HOST = "127.0.0.1"
 WAIT = 20.0
 """Wall seconds any single wait in a test may take before it fails."""
+CRAWL = 10
+"""A game that keeps moving may take this many times its join timeout in all
+(`RefboxThread.join`): bounds a game that crawls, not one on a loaded machine."""
 CYAN = {"team": "A", "color": "CYAN", "key": "ka"}
 MAGENTA = {"team": "B", "color": "MAGENTA", "key": "kb"}
 CONTROL_KEY = "kc"
@@ -145,13 +149,37 @@ class RefboxThread:
     def join(self, timeout: float = WAIT) -> dict[str, Any]:
         """Wait for the game to end; return the report.
 
+        `timeout` bounds a stall, not the game: a whole game's wall time grows with
+        the machine's load (each lockstep round is a round trip between threads),
+        so the wait fails when the game clock has not moved for `timeout` wall
+        seconds, or after CRAWL x `timeout` in all (a game that crawls).
+
         Raises:
-            AssertionError: the game did not end within `timeout` (the server is stopped).
+            AssertionError: the game stalled or crawled (the server is stopped).
         """
-        self._thread.join(timeout)
-        if self._thread.is_alive():
-            self.stop()
-            raise AssertionError(f"the refbox game did not end within {timeout} s")
+        started = last_move = time.monotonic()
+        seen: tuple[float, str] | None = None
+        while True:
+            self._thread.join(0.05)
+            if not self._thread.is_alive():
+                break
+            now = time.monotonic()
+            game = self.server.game
+            position = (game.now, str(game.phase))
+            if position != seen:
+                seen, last_move = position, now
+            elif now - last_move >= timeout:
+                self.stop()
+                raise AssertionError(
+                    f"the refbox game stalled: its clock stood at {seen[0]:.1f} s ({seen[1]}) "
+                    f"for {timeout} s"
+                )
+            if now - started >= CRAWL * timeout:
+                self.stop()
+                raise AssertionError(
+                    f"the refbox game did not end within {CRAWL} x {timeout} s "
+                    f"(at {position[0]:.1f} s, {position[1]})"
+                )
         if self.error is not None:
             raise self.error
         assert self.report is not None

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from refbox_helpers import CONTROL_KEY, CYAN, SHORT_GAME, running_refbox, wait_until
+from refbox_helpers import CONTROL_KEY, CYAN, SHORT_GAME, WAIT, running_refbox, wait_until
 from typer.testing import CliRunner
 
 import sim_ctrl.cli.results as results_cli
@@ -199,7 +199,10 @@ def test_the_live_relay_follows_a_refbox_and_serves_the_replay() -> None:
             connection.call("start_game")
             runner_thread = threading.Thread(target=relay.run, daemon=True)
             runner_thread.start()
-            assert relay.done.wait(30.0), "the game did not end"
+            # The game's wall time grows with the load: join() fails on a stall, not on
+            # a slow game; the relay then has WAIT seconds for the game_over.
+            final = box.join()
+            assert relay.done.wait(WAIT), "the relay did not hear the game end"
             doc = json.loads(get(base + "/updates?since=0"))
             assert doc["over"] and not doc["error"]
             states = [u for u in doc["updates"] if u["kind"] == "state"]
@@ -211,6 +214,7 @@ def test_the_live_relay_follows_a_refbox_and_serves_the_replay() -> None:
             assert {"machine_state", "drive"} <= {e["type"] for e in events}
             assert states and states[-1]["game_time"] >= 59.0
             assert relay.report is not None
+            assert relay.report["total-points"] == final["total-points"]
             assert len(points) == len(relay.report["points"])
             later = json.loads(get(base + f"/updates?since={doc['next']}"))
             assert later["updates"] == []

@@ -212,7 +212,7 @@ def test_a_screenshot_is_not_blank(page: Any, tmp_path: Path) -> None:
 def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) -> None:
     import threading
 
-    from refbox_helpers import CONTROL_KEY, CYAN, SHORT_GAME, running_refbox
+    from refbox_helpers import CONTROL_KEY, CYAN, SHORT_GAME, WAIT, running_refbox, wait_until
 
     from sim_ctrl.viewer.live import LiveRelay, make_server
 
@@ -232,9 +232,14 @@ def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) 
             page.wait_for_function("document.getElementById('live-status').textContent !== ''")
             assert page.text_content("#team-cyan") == "A"
             box.agent("greedy", CYAN)
-            relay._connection.call("start_game")  # type: ignore[union-attr]
+            connection = relay._connection
+            assert connection is not None
+            # Started before its hello, CYAN would miss the start and be MISSING.
+            wait_until(lambda: "CYAN:central" in connection.call("status")["connected"])
+            connection.call("start_game")
             threading.Thread(target=relay.run, daemon=True).start()
-            assert relay.done.wait(30.0), "the game did not end"
+            box.join()  # fails on a stall, not on a game slowed by the load
+            assert relay.done.wait(WAIT), "the relay did not hear the game end"
             page.wait_for_url("**/replay", timeout=10_000)
             page.wait_for_selector("#app[data-ready=true]")
             assert page.get_attribute("#app", "data-mode") == "replay"
