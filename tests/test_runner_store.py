@@ -196,6 +196,29 @@ def test_a_dropped_mongodb_database_makes_every_write_an_error() -> None:
     assert "sim_ctrl" not in client.list_database_names()
 
 
+def test_a_dropped_mongodb_jobs_collection_makes_every_write_an_error() -> None:
+    mongomock = pytest.importorskip("mongomock")
+    client = mongomock.MongoClient()
+    renderer = TemplateRenderer(default_templates_dir())
+    store = _mongo(client)
+    job = create_sim_job(store, renderer, "T", "greedy", "idle")
+    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    assert claim is not None
+    client["sim_ctrl"]["jobs"].drop()  # the rest of the database stays
+    with pytest.raises(StoreGoneError, match="mongomock:// lost its jobs collection"):
+        store.heartbeat(job.name, claim.token, 5)
+    with pytest.raises(StoreGoneError):
+        store.complete(job.name, claim.token, {"points": 1})
+    with pytest.raises(StoreGoneError):
+        store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    assert "jobs" not in client["sim_ctrl"].list_collection_names()  # nothing written back
+    # Opened again (create-tournament, a new runner), the collection is the store's
+    # again, marked at open: the first process goes on with the jobs in it.
+    again = _mongo(client)
+    create_sim_job(again, renderer, "T", "greedy", "idle")
+    assert store.claim("w", lease_seconds=5, retry_backoff_seconds=0) is not None
+
+
 def test_a_mongodb_database_created_again_is_an_error_and_the_new_one_is_not_touched() -> None:
     mongomock = pytest.importorskip("mongomock")
     client = mongomock.MongoClient()

@@ -21,11 +21,20 @@ inside.
 
 A database dropped while a runner uses it (by hand, or a MongoDB whose
 volume was lost and started empty) would be recreated silently by the next
-write, and the runner would report "0 completed" and exit 0. So every write
-first reads the identity document (by `_id`: one indexed lookup) and raises
-`StoreGoneError` when it is missing or another one. The runner then stops,
-as with a deleted SQLite file. (Dropping only the `jobs` collection is not
-noticed: a job asked for by name that is not there is a normal answer.)
+write, and the runner would report "0 completed" and exit 0; so would a
+dropped `jobs` collection (a job asked for by name that is not there is a
+normal answer, so no read can tell). So the `jobs` collection carries a
+marker: an index on a field no document has, named after the store's
+identity (`_mark_index`; sparse, so it holds no entries), made at open.
+Indexes live and die with their collection, and every write first lists the
+indexes of `jobs` (one small command) and raises `StoreGoneError` when the
+marker is gone: the database or the collection was dropped (the identity
+document then says which, for the message). The runner then stops, as with a
+deleted SQLite file. A `jobs` collection dropped and then made again by
+another process opening the store carries the marker again, and the runners
+go on with the jobs in it. Not noticed: dropping only `reports` or
+`counters` (a report is then lost; numbering restarts and a clashing name
+is refused as a duplicate).
 Every queue step is a single-document atomic operation; a claim is one
 `find_one_and_update` (after settling expired leases one job at a time, each
 guarded by its token). Queries stay plain and anything summarised is
@@ -130,6 +139,8 @@ class MongoJobStore(JobStore):
         self._meta = db["store"]
         with self._errors("open"):
             self._identity = self._own_identity()
+            self._mark = _mark_index(self._identity)
+            self._jobs.create_index([(self._mark, 1)], name=self._mark, sparse=True)
             self._jobs.create_index("name", unique=True)
             self._jobs.create_index([("status", 1), ("name", 1)])
             self._jobs.create_index([("tournament", 1), ("status", 1), ("name", 1)])
@@ -203,13 +214,19 @@ class MongoJobStore(JobStore):
         return str(doc["id"])
 
     def _check_store(self) -> None:
-        """Raise `StoreGoneError` if the database is no longer the one this store opened."""
-        doc = self._meta.find_one({"_id": IDENTITY})
-        if doc is not None and doc.get("id") == self._identity:
+        """Raise `StoreGoneError` if the database or its `jobs` collection is no longer
+        the one this store opened (its marker index is gone)."""
+        if self._mark in self._jobs.index_information():
             return
-        what = "dropped" if doc is None else "dropped and created again"
+        doc = self._meta.find_one({"_id": IDENTITY})
+        if doc is None:
+            what = "was dropped"
+        elif doc.get("id") != self._identity:
+            what = "was dropped and created again"
+        else:
+            what = "lost its jobs collection (dropped)"
         raise StoreGoneError(
-            f"MongoDB store {self.where} was {what} while this process used it: what it "
+            f"MongoDB store {self.where} {what} while this process used it: what it "
             "writes now is lost. Stop every runner, restore the database (or recreate "
             "the tournament) and run again"
         )
@@ -583,6 +600,13 @@ class MongoJobStore(JobStore):
             self._reports.delete_one({"name": name, "token": before.get("claim_token", "")})
         log.info("%s: requeued (%s)", name, reason)
         return True
+
+
+def _mark_index(identity: str) -> str:
+    """The name of the marker index of a store's `jobs` collection, and its field
+    (one per identity: a store whose identity was drawn again gets a second one
+    rather than a clash with the first)."""
+    return f"sim_ctrl_store_{identity}"
 
 
 def _failed_try_state(doc: dict[str, Any], *, permanent: bool = False) -> JobState:
