@@ -25,7 +25,12 @@ container's command runs under a small wrapper (this file, run with
 to a file; the controller's share is `getrusage(RUSAGE_SELF)` of this
 process over the run (its worker threads, rendering, store, collecting the
 reports). The wrappers' own start-up is measured too and left out of the
-per-game total (it is not part of a game). Medians over games are printed
+per-game total (it is not part of a game). With the local backend's fork
+server (the default; `SIM_CTRL_FORK_SERVER=0` exec's every process) sim_ctrl's
+own processes are forked, not wrapped: their CPU is the resource usage the
+fork server reaps them with, and the fork server's own CPU while the games
+run (the forks) is a row of the table; its one start-up (the imports) is
+printed, not counted. Medians over games are printed
 with the means, since a shared machine adds outliers.
 """
 
@@ -102,15 +107,41 @@ def make_backend(usage_file: Path) -> Any:
     from sim_ctrl.runner.backends.local import LocalBackend
 
     class MeasuredBackend(LocalBackend):
-        """The local backend with each container's command under the wrapper."""
+        """The local backend with each exec'd container's command under the wrapper;
+        a forked one's CPU is recorded when teardown has reaped it."""
 
         def _start(self, handle: Any, plan: Any) -> Any:
+            if self.forks(plan):
+                return super()._start(handle, plan)
             env = dict(plan.env)
             env[USAGE_ENV] = str(usage_file)
             argv = [sys.executable, "-S", "-E", str(Path(__file__).resolve()), "--wrap", *plan.argv]
             return super()._start(handle, dataclasses.replace(plan, argv=argv, env=env))
 
+        def teardown(self, handle: Any) -> None:
+            first = not handle.torn_down
+            super().teardown(handle)
+            forked = [p.popen for p in handle.processes if getattr(p.popen, "cpu", None)]
+            if first and forked:
+                with open(usage_file, "a", encoding="utf-8") as out:
+                    for child in forked:
+                        user, system = child.cpu
+                        record = {"argv": child.args, "user": user, "sys": system}
+                        record |= {"namespace": handle.context.namespace, "forked": True}
+                        out.write(json.dumps(record) + "\n")
+
     return MeasuredBackend
+
+
+def fork_server() -> Any:
+    """The local backend's fork server (started now, so its start-up is not a game's),
+    or None when it is off."""
+    from sim_ctrl.runner.backends import forkserver
+    from sim_ctrl.runner.backends.local import default_environment
+
+    if not forkserver.fork_server_enabled():
+        return None
+    return forkserver.shared(default_environment())
 
 
 def cpu_self() -> float:
@@ -132,6 +163,7 @@ class Run:
     children_cpu: float
     records: list[dict[str, Any]]
     failures: list[str]
+    fork_server_cpu: float = 0.0
 
 
 def play(label: str, teams: list[str], games: int, parallel: int, seed: int) -> Run:
@@ -159,10 +191,13 @@ def play(label: str, teams: list[str], games: int, parallel: int, seed: int) -> 
         store.close()
         options = RunOptions(tournament=label, parallel=parallel, worker="bench")
         backend = make_backend(usage_file)
+        server = fork_server()
+        server_before = server.cpu_seconds() if server else 0.0
         self_before, children_before = cpu_self(), cpu_children()
         summary = run_sim_jobs(url, renderer, backend, options)
         controller_cpu = cpu_self() - self_before
         children_cpu = cpu_children() - children_before
+        server_cpu = server.cpu_seconds() - server_before if server else 0.0
         records = [json.loads(line) for line in usage_file.read_text().splitlines() if line]
     completed = [o for o in summary.outcomes if o.result == "completed"]
     failures = [
@@ -171,7 +206,14 @@ def play(label: str, teams: list[str], games: int, parallel: int, seed: int) -> 
         if o.result != "completed"
     ]
     return Run(
-        label, len(completed), summary.wall_seconds, controller_cpu, children_cpu, records, failures
+        label,
+        len(completed),
+        summary.wall_seconds,
+        controller_cpu,
+        children_cpu,
+        records,
+        failures,
+        server_cpu,
     )
 
 
@@ -184,7 +226,9 @@ def cpu_table(run: Run) -> float:
         game[name] = game.get(name, 0.0) + record["user"] + record["sys"]
     games = max(1, run.games)
     wrapped = sum(r["user"] + r["sys"] for r in run.records)
-    wrappers = max(0.0, run.children_cpu - wrapped)
+    exec_wrapped = sum(r["user"] + r["sys"] for r in run.records if not r.get("forked"))
+    wrappers = max(0.0, run.children_cpu - exec_wrapped)
+    forked = sum(1 for r in run.records if r.get("forked"))
     processes: dict[str, list[float]] = {}
     for record in run.records:
         processes.setdefault(process_name(record["argv"]), []).append(
@@ -197,8 +241,13 @@ def cpu_table(run: Run) -> float:
             f"   {name:<16} {sum(values) / games:8.3f} {statistics.median(values):17.3f}"
             f"   ({len(values)} processes)"
         )
-    controller = run.controller_cpu / games
-    print(f"   {'controller':<16} {controller:8.3f}")
+    controller = run.controller_cpu / games + run.fork_server_cpu / games
+    print(f"   {'controller':<16} {run.controller_cpu / games:8.3f}")
+    if forked:
+        print(
+            f"   {'fork server':<16} {run.fork_server_cpu / games:8.3f}"
+            f"   ({forked} of {len(run.records)} processes forked)"
+        )
     totals = [sum(game.values()) for game in per_game.values()]
     total = wrapped / games + controller
     print(
@@ -279,6 +328,14 @@ def main() -> int:
     args = parser.parse_args()
 
     met = True
+    server = fork_server()
+    if server is not None:
+        print(
+            f"fork server pid {server.pid}: start-up {server.cpu_seconds():.3f} CPU s "
+            "(once per runner, not counted); SIM_CTRL_FORK_SERVER=0 exec's every process\n"
+        )
+    else:
+        print("fork server off: every process is exec'd\n")
     if args.games > 0:
         run = play("CpuGreedy", ["greedy"], args.games, 1, args.seed)
         print(f"1. greedy vs greedy, --parallel 1, {run.games} games, {run.wall:.1f} s wall")

@@ -45,6 +45,24 @@ WATCHDOG_POLL_SECONDS = 0.5
 """Wall seconds between the checks of a local game's process that its runner lives
 (`sim_ctrl.lifeline`): the longest it outlives a killed runner when the
 parent-death signal missed it (a process started through a wrapper)."""
+ENV_FORK_SERVER = "SIM_CTRL_FORK_SERVER"
+FORK_SERVER = True
+"""Local backend: start sim_ctrl's own game processes (rcll-refbox, run-game,
+rcll-agent) as forks of a pre-imported fork server (`sim_ctrl.zygote`), which
+saves the 50–110 ms of CPU each spends importing when exec'd; a team's own
+command is exec'd either way. `SIM_CTRL_FORK_SERVER=0` exec's everything (debugging)."""
+FORK_SERVER_START_TIMEOUT_SECONDS = 60.0
+"""Wall seconds the fork server may take to import the game modules and say it is
+ready (about 0.3 s of CPU; generous for a loaded machine); then processes are exec'd."""
+FORK_SERVER_REPLY_TIMEOUT_SECONDS = 30.0
+"""Wall seconds the fork server may take to answer one request before it counts as
+hung (it is stopped with its children, and processes are exec'd from then on)."""
+FORK_SERVER_ARGV_ROOM_BYTES = 4096
+"""Bytes of room for a forked child's command line as /proc shows it (a game
+process's is ~300); a longer command line is exec'd."""
+FORK_SERVER_ENV_ROOM_BYTES = 32768
+"""Bytes of room for a forked child's environment as /proc shows it (a game
+process's is ~1 KiB); a larger environment is exec'd."""
 KUBERNETES_VERSION = "1.37.0"
 """Kubernetes version rendered manifests are validated against (kubernetes-validate)."""
 REFBOX_PORT = 4444

@@ -27,8 +27,15 @@ and ports a Service remaps (port != targetPort) are refused; volumes and
 resource limits are ignored (logged). Processes carry `SIM_CTRL_NAMESPACE`
 in their environment (which game) and `SIM_CTRL_RUNNER` (which runner).
 
+sim_ctrl's own commands (rcll-refbox, run-game, rcll-agent) are forked from
+a pre-imported fork server (`forkserver`, `sim_ctrl.zygote`) instead of
+exec'd, with the same argv, environment, working directory, log file,
+session and exit status; anything else is exec'd, and so is everything when
+the fork server cannot start or `SIM_CTRL_FORK_SERVER=0`.
+
 A killed runner leaves nothing behind (`sim_ctrl.lifeline`): each process
-gets a parent-death signal, and rcll-refbox, run-game and rcll-agent also
+gets a parent-death signal (a forked one from the fork server, which gets
+one from the runner), and rcll-refbox, run-game and rcll-agent also
 exit when the runner in `SIM_CTRL_RUNNER` is gone; each temporary workdir
 names its runner, and a new backend removes those of runners that are gone.
 
@@ -58,7 +65,7 @@ from typing import IO
 from sim_ctrl import lifeline
 from sim_ctrl.config import TEARDOWN_TIMEOUT_SECONDS
 from sim_ctrl.errors import PermanentError, TemporaryError
-from sim_ctrl.runner.backends import pods
+from sim_ctrl.runner.backends import forkserver, pods
 from sim_ctrl.runner.backends.base import (
     Backend,
     ClaimIsLive,
@@ -396,7 +403,7 @@ def _ports_free(address: str, ports: list[int]) -> bool:
 class _Process:
     pod: str
     container: str
-    popen: subprocess.Popen[bytes]
+    popen: subprocess.Popen[bytes] | forkserver.ForkedChild
     log_path: Path
     log_file: IO[bytes]
 
@@ -429,6 +436,8 @@ class LocalBackend(Backend):
             `--retain-logs` case); None: a temporary folder removed at teardown.
         teardown_timeout: wall seconds between SIGTERM and SIGKILL.
         poll_seconds: wall seconds between checks whether processes ended.
+        fork_server: fork sim_ctrl's own commands from the fork server (None:
+            `forkserver.fork_server_enabled()`, i.e. unless SIM_CTRL_FORK_SERVER=0).
     """
 
     name = "local"
@@ -439,10 +448,12 @@ class LocalBackend(Backend):
         *,
         teardown_timeout: float = TEARDOWN_TIMEOUT_SECONDS,
         poll_seconds: float = POLL_SECONDS,
+        fork_server: bool | None = None,
     ):
         self.logs_dir = logs_dir
         self.teardown_timeout = teardown_timeout
         self.poll_seconds = poll_seconds
+        self.fork_server = forkserver.fork_server_enabled() if fork_server is None else fork_server
         lifeline.sweep_workdirs(Path(tempfile.gettempdir()), WORKDIR_PREFIX)
 
     def launch(self, objects: list[Manifest], context: GameContext) -> LocalHandle:
@@ -571,14 +582,32 @@ class LocalBackend(Backend):
         workdir.mkdir(parents=True)
         return workdir
 
+    def forks(self, plan: ContainerPlan) -> bool:
+        """Whether the container's process is to be forked (sim_ctrl's own command)."""
+        return self.fork_server and forkserver.forkable(plan.argv)
+
     def _start(self, handle: LocalHandle, plan: ContainerPlan) -> _Process:
         path = handle.log_path(plan.pod, plan.container)
         path.parent.mkdir(parents=True, exist_ok=True)
         log_file = path.open("wb")
+        env = {**plan.env, **lifeline.child_environment()}
+        name = handle.context.namespace
+        if self.forks(plan):
+            server = forkserver.shared(default_environment())
+            if server is not None:
+                try:
+                    child = server.spawn(plan.argv, env, handle.workdir, log_file.fileno())
+                except forkserver.ForkServerError as error:
+                    log.debug("%s: %s/%s is exec'd: %s", name, plan.pod, plan.container, error)
+                else:
+                    log.debug(
+                        "%s: %s/%s is pid %d (forked)", name, plan.pod, plan.container, child.pid
+                    )
+                    return _Process(plan.pod, plan.container, child, path, log_file)
         try:
             popen = subprocess.Popen(
                 plan.argv,
-                env={**plan.env, **lifeline.child_environment()},
+                env=env,
                 cwd=handle.workdir,
                 stdin=subprocess.DEVNULL,
                 stdout=log_file,
@@ -593,9 +622,7 @@ class LocalBackend(Backend):
                 f"cannot start container {plan.container} of pod {plan.pod} "
                 f"({plan.argv[0]}): {error}"
             ) from error
-        log.debug(
-            "%s: %s/%s is pid %d", handle.context.namespace, plan.pod, plan.container, popen.pid
-        )
+        log.debug("%s: %s/%s is pid %d", name, plan.pod, plan.container, popen.pid)
         return _Process(plan.pod, plan.container, popen, path, log_file)
 
     def _stop(self, processes: list[_Process]) -> None:
@@ -622,7 +649,6 @@ class LocalBackend(Backend):
         if not isinstance(handle, LocalHandle):
             raise TypeError(f"not a local backend handle: {handle!r}")
         return handle
-
 
 
 def _game_processes() -> list[tuple[int, dict[str, str]]]:
@@ -682,6 +708,8 @@ def _write_files(workdir: Path, plan: ContainerPlan) -> list[Path]:
 
 def _exit_code(process: _Process) -> int | None:
     """The exit code (negative: killed by that signal) without reaping the process."""
+    if isinstance(process.popen, forkserver.ForkedChild):
+        return process.popen.poll()  # reported by the fork server, which reaps it on wait
     if process.popen.returncode is not None:
         return process.popen.returncode
     try:
