@@ -15,6 +15,14 @@ none of them). It also measures what the editable install's import hook
 and `site` cost: the same import with `python -S` and the folders on
 sys.path by hand.
 
+Then fork against exec (`--no-fork` skips it): the local backend forks
+sim_ctrl's own processes from a pre-imported fork server
+(sim_ctrl/runner/backends/forkserver.py). For each game process a console
+script with that process's first lines and start-up code runs exec'd (as
+above) and forked from the fork server; a forked child's CPU is what the
+server reaps it with, and the server's own CPU per fork (the fork itself,
+from /proc in 10 ms ticks, so a mean over the runs) is printed beside it.
+
 The whole game's CPU by process is benchmarks/bench_cpu.py.
 """
 
@@ -91,9 +99,61 @@ def imported(code: str) -> list[str]:
     return text.split()
 
 
+FORK_CASES = [
+    ("rcll-refbox", "sim_ctrl.cli.refbox", CASES[1][1]),
+    ("run-game", "sim_ctrl.cli.rungame", CASES[2][1]),
+    ("rcll-agent (module)", "sim_ctrl.cli.agent", CASES[3][1]),
+    ("+ greedy agent", "sim_ctrl.cli.agent", CASES[4][1]),
+    ("+ pddl agent", "sim_ctrl.cli.agent", CASES[5][1]),
+    ("+ clips agent", "sim_ctrl.cli.agent", CASES[6][1]),
+]
+
+
+def fork_against_exec(runs: int) -> None:
+    """Print exec'd and forked start-up CPU ms of each game process's console script."""
+    import tempfile
+
+    from sim_ctrl.runner.backends import forkserver
+    from sim_ctrl.runner.backends.local import default_environment
+
+    server = forkserver.shared(default_environment())
+    if server is None:
+        print("\n   no fork server (see the log): nothing to compare")
+        return
+    print(f"\n   fork against exec (CPU ms per process; fork server pid {server.pid}):")
+    print(
+        f"   {'process':<22} {'exec min':>8} {'median':>7} {'fork min':>8} {'median':>7}"
+        f" {'server/fork':>11}"
+    )
+    with tempfile.TemporaryDirectory(prefix="bench-startup-") as folder:
+        for label, module, code in FORK_CASES:
+            script = Path(folder) / label.replace(" ", "_").replace("+", "plus")
+            script.write_text(f"#!{sys.executable}\nimport sys\nfrom {module} import main\n{code}")
+            script.chmod(0o755)
+            assert forkserver.forkable([str(script)])
+            exec_samples = cpu_ms([str(script)], runs)
+            fork_samples = []
+            before = server.cpu_seconds()
+            for _ in range(runs):
+                with open(os.devnull, "wb") as null:
+                    child = server.spawn(
+                        [str(script)], default_environment(), Path(folder), null.fileno()
+                    )
+                if child.wait(timeout=60) != 0 or child.cpu is None:
+                    raise SystemExit(f"bench_startup: the forked {label} failed")
+                fork_samples.append(sum(child.cpu) * 1000)
+            per_fork = (server.cpu_seconds() - before) * 1000 / runs
+            print(
+                f"   {label:<22} {min(exec_samples):8.1f} {statistics.median(exec_samples):7.1f}"
+                f" {min(fork_samples):8.1f} {statistics.median(fork_samples):7.1f}"
+                f" {per_fork:11.1f}"
+            )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="runs per case (default 20)")
+    parser.add_argument("--no-fork", action="store_true", help="skip fork against exec")
     args = parser.parse_args(argv)
     print(f"load average {os.getloadavg()[0]:.2f}; {args.runs} runs per case; CPU ms per process")
     print(f"   {'process':<22} {'min':>7} {'median':>7}   imports")
@@ -110,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     ):
         samples = cpu_ms(command, args.runs)
         print(f"   {label:<22} {min(samples):7.1f} {statistics.median(samples):7.1f}")
+    if not args.no_fork:
+        fork_against_exec(args.runs)
     return 0
 
 

@@ -33,6 +33,7 @@ parent-death signal on it, and the runner starts it with one on itself.
 
 from __future__ import annotations
 
+import atexit
 import builtins
 import contextlib
 import ctypes
@@ -48,7 +49,7 @@ import socket
 import sys
 import types
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 ENTRY_MODULES = ("sim_ctrl.cli.refbox", "sim_ctrl.cli.rungame", "sim_ctrl.cli.agent")
 """The console scripts' modules (rcll-refbox, run-game, rcll-agent): a script whose
@@ -436,12 +437,58 @@ def _preload() -> None:
     gc.freeze()  # the children's collections skip what they share (fewer copied pages)
 
 
+def run(code: types.CodeType, namespace: dict[str, Any]) -> NoReturn:
+    """Run the console script in a forked child, and exit as Python's own exit would
+    up to tearing down the modules: wait for the threads, run the atexit functions,
+    flush stdout and stderr, then `os._exit`. Tearing down the modules would write
+    to (so copy) page after page of the server's memory: ~14 ms of CPU a process
+    for nothing a game process needs (it closes its files itself)."""
+    status, interrupted = 0, False
+    try:
+        exec(code, namespace)
+    except SystemExit as error:
+        status = _exit_status(error.code)
+    except BaseException as error:  # as the interpreter reports it, without this frame
+        interrupted = isinstance(error, KeyboardInterrupt)
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()  # as Python does before it reports
+        error.__traceback__ = error.__traceback__.tb_next  # type: ignore[union-attr]
+        sys.excepthook(type(error), error, error.__traceback__)
+        status = 1
+    threading = sys.modules.get("threading")
+    if threading is not None:
+        threading._shutdown()
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+    except Exception:
+        status = 120  # as Python exits when stdout cannot be flushed
+    with contextlib.suppress(Exception):
+        sys.stderr.flush()
+    if interrupted:  # as Python ends after an unhandled KeyboardInterrupt
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGINT)
+    os._exit(status)
+
+
+def _exit_status(code: object) -> int:
+    """The exit status of `SystemExit(code)`, printing a non-integer code as Python does."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code & 0xFF
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()  # as Python does before it reports
+        print(code, file=sys.stderr)
+    return 1
+
+
 def serve(control_fd: int) -> tuple[types.CodeType, dict[str, Any]]:
     """The fork server's main loop (see the module docstring).
 
     Returns:
         Only in a forked child: the console script's code and its `__main__`
-        namespace, which the bootstrap executes. The server itself exits.
+        namespace, which the bootstrap passes to `run`. The server itself exits.
     """
     handlers = _signal_handlers()
     os.environ.pop(ROOM_ENV, None)

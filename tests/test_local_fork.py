@@ -187,6 +187,37 @@ def test_a_forked_probe_sees_what_an_exec_d_one_sees(
     assert fork["stdin"] == ""
 
 
+ENDINGS = {
+    "threads and atexit": (
+        "import atexit, threading, time\n"
+        "atexit.register(print, 'atexit ran')\n"
+        "threading.Thread(target=lambda: (time.sleep(0.2), print('thread done'))).start()\n"
+        "print('main done', end='')  # buffered, no newline: flushed at exit\n"
+    ),
+    "exit with a message": "print('out')\nsys.exit('bye')\n",
+    "exit 300": "sys.exit(300)\n",
+    "an exception": "def f():\n    raise ValueError('boom')\nf()\n",
+    "an interrupt": "raise KeyboardInterrupt\n",
+}
+
+
+@pytest.mark.parametrize("ending", ENDINGS)
+def test_a_forked_process_ends_as_an_exec_d_one(
+    tmp_path: Path, backends: dict[bool, LocalBackend], ending: str
+) -> None:
+    command = probe(tmp_path, "ending", ENDINGS[ending])
+    results = {}
+    for forks, backend in backends.items():
+        handle, outcome = run_pod(backend, [pod("p", [command])])
+        assert forked(handle) == [forks]
+        container = outcome.containers[0]
+        results[forks] = (container.exit_code, container.reason, backend.logs(handle, "p", "main"))
+    assert results[True] == results[False]
+    assert results[True][0] == {"exit 300": 44, "an interrupt": 130}.get(
+        ending, 0 if ending.startswith("threads") else 1
+    )
+
+
 def test_forked_children_draw_their_own_random_numbers(
     tmp_path: Path, backends: dict[bool, LocalBackend]
 ) -> None:

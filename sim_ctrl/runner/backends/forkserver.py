@@ -52,10 +52,10 @@ from sim_ctrl.config import (
 log = logging.getLogger(__name__)
 
 BOOTSTRAP = (
-    "import sys; sys.path[0] = {bin!r}; from sim_ctrl.zygote import serve; exec(*serve({fd}))"
+    "import sys; sys.path[0] = {bin!r}; from sim_ctrl.zygote import run, serve; run(*serve({fd}))"
 )
 """The fork server's `python -c` program: sys.path[0] as a console script in the
-interpreter's folder has it; in a child, the script's code runs at the top level."""
+interpreter's folder has it; in a child, `run` runs the script's code."""
 OFF_VALUES = frozenset({"0", "false", "no", "off"})
 
 
