@@ -238,8 +238,18 @@ class ForkServer:
                     child.reaped((float(message["user"]), float(message["sys"])))
 
     def _gone(self) -> None:
-        """The server ended (or this runner closed it): nothing more will be heard."""
+        """The server ended, or this runner closed it or could not read it: it hears
+        nothing more. With the socket closed a live server kills its children and
+        exits; a dead one's children died with it (their parent-death signal)."""
         was_alive, self.alive = self.alive, False
+        with contextlib.suppress(OSError):
+            self._sock.close()
+        if self.process is not None:
+            try:
+                self.process.wait(timeout=FORK_SERVER_REPLY_TIMEOUT_SECONDS)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
         with self._lock:
             requests, self._requests = list(self._requests.values()), {}
             children, self._children = list(self._children.values()), {}
@@ -247,22 +257,17 @@ class ForkServer:
             request.reason = "the fork server is gone"
             request.done.set()
         for child in children:
-            if child.returncode is None:  # its parent-death signal killed it
-                for kill in (os.killpg, os.kill):
-                    with contextlib.suppress(OSError):
-                        kill(child.pid, signal.SIGKILL)
+            if child.returncode is None:
                 child.ended(-signal.SIGKILL)
             child.reaped(None)
-        with contextlib.suppress(OSError):
-            self._sock.close()
-        if self.process is not None:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.process.wait(timeout=FORK_SERVER_REPLY_TIMEOUT_SECONDS)
+        code = None if self.process is None else self.process.returncode
+        if not was_alive and not self._failure:
+            self._failure = f"it exited with code {code} before it was ready"
         if was_alive and not _closing:
             log.warning(
                 "the fork server (pid %s) is gone (exit code %s); %d process(es) of it ended",
                 self.pid,
-                None if self.process is None else self.process.returncode,
+                code,
                 len(children),
             )
 
