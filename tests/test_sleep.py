@@ -20,6 +20,8 @@ from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.client import sync_params
+from sim_ctrl.protocol.sleep import Inbox, parse_not_news
+from sim_ctrl.protocol.vocabulary import Team
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
 
@@ -77,6 +79,14 @@ def test_the_sdk_says_how_long_an_agent_sleeps() -> None:
     assert sync_params(Sleeper(0.0)) == {}
     assert sync_params(Sleeper(12.5)) == {"sleep_until": 12.5}
     assert sync_params(Sleeper(math.inf)) == {"sleep_until": "news"}
+    greedy = make_agent("greedy")
+    greedy.setup(Game(1, TeamSetup("A", None)).referee.hello(Team.CYAN))
+    assert sync_params(greedy) == {}  # not yet running: awake
+    idle = make_agent("idle")
+    assert sync_params(idle) == {
+        "sleep_until": "news",
+        "not_news": ["results", "robot_info", "skill_running"],
+    }
 
 
 # ---- over TCP --------------------------------------------------------------------------
@@ -121,3 +131,168 @@ def test_sleep_until_must_be_a_game_time_or_news() -> None:
         assert "sleep_until" in answer["error"]["message"]
         cyan.start_autosync()
         box.join(WAIT)
+
+
+def test_not_news_must_name_known_kinds() -> None:
+    with running_refbox(rules=SHORT_GAME) as box:
+        cyan = box.client(CYAN)
+        box.client(MAGENTA, autosync=True)
+        cyan.next_step()
+        for bad in (["machine_info"], "results", [1]):
+            answer = cyan.call("sync", {"sleep_until": "news", "not_news": bad})
+            assert answer["error"]["code"] == msg.INVALID_PARAMS, bad
+            assert "not_news" in answer["error"]["message"]
+            assert "results" in answer["error"]["message"]  # says what is allowed
+        cyan.start_autosync()
+        box.join(WAIT)
+
+
+# ---- sleeping through what one already knows (not_news) -----------------------------
+def tick(t: float) -> dict[str, Any]:
+    return msg.notification(msg.GAME_STATE, {"game_time": t})
+
+
+def running(robot: str) -> dict[str, Any]:
+    return msg.notification(msg.SKILL_STATUS, {"robot": robot, "id": 1, "status": "RUNNING"})
+
+
+def test_an_inbox_holds_what_is_not_news_and_hands_it_on_in_order() -> None:
+    inbox = Inbox()
+    inbox.ask(math.inf, parse_not_news(["results", "skill_running", "robot_info"]))
+    ack, info = msg.result(7, {"robot": "C-R1", "id": 1}), msg.notification("robot_info", {})
+    current = tick(3.5)
+    assert inbox.offer(1.0, [ack, running("C-R1"), info], lambda: current) is None
+    assert inbox.offer(2.0, [tick(2.0)], lambda: current) is None  # the tick is dropped
+    machines = msg.notification("machine_info", {})
+    batch = inbox.offer(3.5, [machines], lambda: current)
+    assert batch == [ack, running("C-R1"), info, current, machines]
+    assert inbox.offer(4.0, [info], lambda: current) is None
+    error = msg.error(8, msg.INVALID_PARAMS, "no")
+    assert inbox.offer(4.0, [error], lambda: current) == [info, error]  # errors always wake
+    assert inbox.offer(5.0, [info], lambda: current, final=True) == [info]  # the end wakes
+
+
+def test_an_inbox_awake_or_without_not_news_gets_every_round() -> None:
+    inbox = Inbox()
+    assert inbox.offer(1.0, [tick(1.0)], lambda: tick(1.0)) == [tick(1.0)]
+    inbox.ask(math.inf)
+    ack = msg.result(7, {})
+    assert inbox.offer(1.0, [ack], lambda: tick(1.0)) == [ack]  # an answer is news
+    inbox.ask(5.0, frozenset({"results"}))
+    assert inbox.offer(4.0, [ack], lambda: tick(4.0)) is None
+    assert inbox.offer(5.0, [tick(5.0)], lambda: tick(5.0)) == [ack, tick(5.0)]
+    assert inbox.offer(6.0, [], lambda: tick(6.0)) is None
+
+
+class Recorder(Agent):
+    """Wraps an agent, passing on its sleep or not, and records what it hears."""
+
+    def __init__(self, inner: Agent, sleeps: bool):
+        self.inner, self.sleeps, self.name = inner, sleeps, inner.name
+        self.heard: list[dict[str, Any]] = []
+
+    def setup(self, hello: dict[str, Any]) -> None:
+        self.inner.setup(hello)
+
+    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        self.heard += [m for m in messages if m.get("method") != msg.GAME_STATE]
+        return self.inner.step(now, messages)
+
+    def sleep_until(self) -> float:
+        return self.inner.sleep_until() if self.sleeps else 0.0
+
+    def not_news(self) -> Any:
+        return self.inner.not_news() if self.sleeps else ()
+
+
+def test_what_an_agent_sleeps_through_reaches_it_later_in_order() -> None:
+    asleep, awake = Recorder(make_agent("greedy"), True), Recorder(make_agent("greedy"), False)
+    one = play(6, asleep, make_agent("idle"))
+    other = play(6, awake, make_agent("idle"))
+    assert one["events"] == other["events"]
+    assert asleep.heard == awake.heard  # everything but the ticks, in the same order
+    assert one["agents"]["CYAN"]["calls"] < 0.5 * other["agents"]["CYAN"]["calls"]
+
+
+def test_sleeping_through_own_answers_saves_rounds() -> None:
+    class Acks(Agent):
+        """The reference agent, without not_news."""
+
+        def __init__(self, inner: Agent):
+            self.inner, self.name = inner, inner.name
+
+        def setup(self, hello: dict[str, Any]) -> None:
+            self.inner.setup(hello)
+
+        def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+            return self.inner.step(now, messages)
+
+        def sleep_until(self) -> float:
+            return self.inner.sleep_until()
+
+    for name in ("greedy", "pddl", "clips"):
+        sleeping = play(7, make_agent(name), make_agent("idle"))
+        woken = play(7, Acks(make_agent(name)), make_agent("idle"))
+        assert sleeping["events"] == woken["events"], name
+        calls = sleeping["agents"]["CYAN"]["calls"], woken["agents"]["CYAN"]["calls"]
+        assert calls[0] < 0.85 * calls[1], (name, calls)
+
+
+def test_a_tcp_game_takes_the_steps_of_the_game_in_process() -> None:
+    rules = {"production_time": 240.0, "prepare_loss_probability": 0.1}
+    in_process = Game(
+        5,
+        TeamSetup("A", make_agent("greedy"), agent_name="A"),
+        TeamSetup("B", make_agent("pddl"), agent_name="B"),
+        RulesConfig.from_dict(rules),
+    ).play()
+    awake = Game(
+        5,
+        TeamSetup("A", Awake(make_agent("greedy")), agent_name="A"),
+        TeamSetup("B", Awake(make_agent("pddl")), agent_name="B"),
+        RulesConfig.from_dict(rules),
+    ).play()
+    # A generous step timeout: a skipped step on a busy machine would change the game.
+    with running_refbox(seed=5, rules=rules, step_timeout=30.0) as box:
+        agents = [box.agent("greedy", CYAN), box.agent("pddl", MAGENTA)]
+        report = box.join(6 * WAIT)
+        for agent in agents:
+            agent.join()
+    assert report["events"] == in_process["events"]
+    assert report["points"] == in_process["points"]
+    for agent, team in zip(agents, ("CYAN", "MAGENTA"), strict=True):
+        assert agent.summary is not None
+        assert agent.summary.steps == in_process["agents"][team]["calls"], team
+        assert agent.summary.steps < 0.6 * awake["agents"][team]["calls"], team
+
+
+def test_a_robot_connection_sleeps_while_its_teammate_works() -> None:
+    with running_refbox(rules=SHORT_GAME, robots_cyan=2) as box:
+        worker = box.client(CYAN, role="robot", robot="C-R1")
+        sleeper = box.client(CYAN, role="robot", robot="C-R2")
+        sleeper.sync = lambda until=None: sleeper.send(  # type: ignore[method-assign]
+            msg.request(
+                msg.SYNC,
+                {"sleep_until": "news", "not_news": ["results", "skill_running", "robot_info"]},
+            )
+        )
+        sleeper.start_autosync()
+        box.client(MAGENTA, autosync=True)
+        worker.play_step(
+            ("exec_skill", {"robot": "C-R1", "skill": 'drive_into_field{team="CYAN"}'})
+        )
+        worker.start_autosync()
+        report = box.join(WAIT)
+    worked, slept = batches(worker), batches(sleeper)
+    assert len(worked) > SHORT_GAME["production_time"]  # awake: every game second
+    assert len(slept) < len(worked) / 4
+    # Woken only by news it would see: never by its teammate's skill or the robots'
+    # moves alone (nor by the tick), but for the end of the game ...
+    quiet = {"game_state", "robot_info", "skill_status", "response"}
+    assert all(methods - quiet for methods in slept[1:-1]), slept
+    # ... and what it slept through is not lost: the robots' moves reach it later.
+    assert sleeper.notifications("robot_info")
+    assert not [
+        s for s in sleeper.notifications("skill_status") if s["robot"] != "C-R2"
+    ]  # a robot hears only its own skills
+    assert report["agents"]["CYAN"]["skipped_steps"] == 0

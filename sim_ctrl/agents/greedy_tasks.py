@@ -21,6 +21,7 @@ import re
 from typing import Any
 
 from sim_ctrl.agents.greedy_world import SHELF_SPOTS, Books, Job, Step
+from sim_ctrl.protocol.sleep import NOT_NEWS_KINDS
 from sim_ctrl.protocol.tasks import (
     Acquire,
     ActionFailed,
@@ -55,6 +56,10 @@ FREE_STATES = frozenset({"IDLE", "WAIT-IDLE"})
 
 class GreedyTasks(TaskAgent):
     """Books, small queries and the task coroutines of the greedy agent."""
+
+    NOT_NEWS = frozenset(NOT_NEWS_KINDS)
+    """Its waits' predicates read machine states, the books and the clock only;
+    robot poses are read when a robot chooses, after news (TaskAgent.NOT_NEWS)."""
 
     def setup(self, hello: dict[str, Any]) -> None:
         super().setup(hello)

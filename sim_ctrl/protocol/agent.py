@@ -10,13 +10,17 @@ report and is not called again; the game goes on.
 After each `step` the simulator asks `sleep_until()`: an agent with nothing
 to do until something happens (every robot busy with a skill, say) answers
 a game time, or `math.inf`, and is not called for rounds whose only news is
-the periodic game_state before that time. Over TCP the client SDK sends the
-same answer with its `sync`, and the refbox skips the same rounds, so a game
-is the same in process and over the wire.
+the periodic game_state before that time. While it sleeps, `not_news()`
+names kinds of messages that do not wake it either (the answers to its own
+requests, a skill's start, robot_info: `sim_ctrl.protocol.sleep`); what it
+sleeps through is handed to its next step, in order. Over TCP the client SDK
+sends the same answers with its `sync`, and the refbox skips the same
+rounds, so a game is the same in process and over the wire.
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from typing import Any
 
 Message = dict[str, Any]
@@ -44,3 +48,14 @@ class Agent:
         time pass in between.
         """
         return 0.0
+
+    def not_news(self) -> Collection[str]:
+        """Kinds of messages (`sim_ctrl.protocol.sleep.NOT_NEWS_KINDS`) that do
+        not wake the agent while it sleeps (asked after every step, with
+        `sleep_until`): "results" (successful answers to its requests),
+        "skill_running" (a skill started), "robot_info". The default: none.
+
+        Name only what the agent does nothing on while asleep: those messages
+        come with its next step, after the ones of the rounds it slept through.
+        """
+        return ()

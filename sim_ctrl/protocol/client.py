@@ -7,7 +7,8 @@ message that has arrived, a round's news and step from one read).
 `run_agent` plays one game with any `sim_ctrl.protocol.agent.Agent` over
 the wire: it collects notifications and responses until the referee's
 `step`, calls `agent.step`, sends the requests and answers `sync` (saying
-how long the agent may sleep, `Agent.sleep_until`) — exactly the calls the
+how long the agent may sleep and what does not wake it meanwhile,
+`Agent.sleep_until` and `Agent.not_news`) — exactly the calls the
 simulator makes in process.
 Imports nothing but the protocol package, so it can ship to teams.
 """
@@ -218,11 +219,16 @@ class RunSummary:
 
 def sync_params(agent: Agent) -> dict[str, Any]:
     """The `sync` params that tell the refbox how long `agent` may sleep
-    (`Agent.sleep_until`): `{"sleep_until": T}`, "news" for no time limit."""
+    (`Agent.sleep_until`): `{"sleep_until": T}`, "news" for no time limit,
+    and what does not wake it meanwhile (`Agent.not_news`): `"not_news": [...]`."""
     until = float(agent.sleep_until())
     if until <= 0.0:
         return {}
-    return {"sleep_until": "news" if math.isinf(until) else until}
+    params: dict[str, Any] = {"sleep_until": "news" if math.isinf(until) else until}
+    kinds = agent.not_news()
+    if kinds:
+        params["not_news"] = sorted(kinds)
+    return params
 
 
 def run_agent(

@@ -99,6 +99,14 @@ class TaskAgent(Agent):
     ends normally keeps them until it calls `release` (use try/finally).
     """
 
+    NOT_NEWS: frozenset[str] = frozenset()
+    """What does not wake the agent while it sleeps (`Agent.not_news`). None by
+    default: a `WaitUntil` predicate may read anything of the world. A subclass
+    whose predicates (with `wakes`) read neither the answers in
+    `World.responses`, nor skills that are RUNNING, nor `World.robots` may
+    name them all (`sim_ctrl.protocol.sleep.NOT_NEWS_KINDS`): the runtime itself
+    acts on none of them (a skill's answer and start only lead on to its end)."""
+
     def __init__(self) -> None:
         self.world: World | None = None
         self.locks: dict[str, str] = {}
@@ -148,12 +156,17 @@ class TaskAgent(Agent):
         out, self._outbox = self._outbox, []
         return out
 
+    def not_news(self) -> frozenset[str]:
+        return self.NOT_NEWS
+
     def sleep_until(self) -> float:
         """Until when no robot's task can move on without news: every robot runs
-        a skill (its end, or the answer to its request, is news), waits for a
-        lock another robot holds, or waits with `WaitUntil.wakes` set (until
-        then, or its timeout). 0.0 as soon as one robot could act on the clock
-        alone (a prepare, a wait of unknown kind, a condition already true)."""
+        a skill (its end, or an error answer to its request, is news), waits
+        for a lock another robot holds, waits with `WaitUntil.wakes` set (until
+        then, or its timeout), or waits for a sent prepare to be taken (until
+        it is due to be sent again, or its timeout; the machine's state is
+        news). 0.0 as soon as one robot could act on the clock alone (a wait
+        of unknown kind, a condition already true, a robot without a task)."""
         world = self.world
         if world is None or not world.running:
             return 0.0
@@ -181,6 +194,13 @@ class TaskAgent(Agent):
                     return 0.0
                 if action.timeout is not None:
                     until = min(until, action.started + action.timeout)
+            elif isinstance(action, Prepare):
+                # `_task_poll_prepare` acts without news (a machine state) only on
+                # the clock: the timeout, and a resend (or giving up) resend_after
+                # a send. Unsent, it waits for the machine to be IDLE: news.
+                until = min(until, action.started + action.timeout)
+                if action.sent_at is not None:
+                    until = min(until, action.sent_at + action.resend_after)
             else:
                 return 0.0
         return until

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.sleep import Inbox
 from sim_ctrl.protocol.vocabulary import Team
 from sim_ctrl.protocol.wire import encode
 from sim_ctrl.refbox.guard import TokenBucket
@@ -54,9 +55,12 @@ class Client:
     team: Team | None = None
     robot: str = ""
     sync_until: float = -1.0
-    sleep_until: float = 0.0
-    """Game time before which the client asked to be left out of rounds that bring
-    its team only the periodic game_state (sync's sleep_until; inf: "news")."""
+    inbox: Inbox = field(default_factory=Inbox)
+    """What the client sleeps through (sync's sleep_until and not_news) and holds
+    back for it meanwhile; each connection sleeps on its own."""
+    answers: list[dict[str, Any]] = field(default_factory=list)
+    """Answers to the requests applied at the end of a lockstep step, for the
+    client's next round (its inbox decides whether they wake it)."""
     follow: bool = True
     """A controller that follows the game (game_state, points); run-game does not."""
     awaiting_sync: bool = False

@@ -239,7 +239,7 @@ class Clock:
                         continue
                     response = self._handle_safely(team, request)
                     if response is not None:
-                        client.send(response)
+                        client.answers.append(response)  # with its next round (_flush)
         if any(c.closed for c in self.clients):
             for client in [c for c in self.clients if c.closed]:
                 self._drop(client)
@@ -273,28 +273,51 @@ class Clock:
             game.engine.run_until(target)
 
     def _flush(self, wait: bool) -> list[Client]:
-        """Send each team its news and a step; return the clients due to sync."""
+        """Send each due client its news and a step; return the clients due to sync.
+
+        Each connection sleeps on its own (`Client.inbox`, as `Game.step_agents`
+        does for an in-process agent): it is due when the round brings it news,
+        or anything once its sleep_until has passed; what it sleeps through is
+        held back for its next round."""
         due = []
-        now = self.game.now
+        game = self.game
+        now = game.now
         step = b""
-        for team in self.game.teams:
-            # Nothing while the team sleeps and only the game_state tick is new.
-            messages = self.game.collect_messages(team, self._sleep_until(team))
-            if not messages:
+        for team in game.teams:
+            clients = [c for c in self.clients if c.team is team and not c.closed]
+            if (
+                clients
+                and game.only_tick(team)
+                and all(c.inbox.asleep(now) and not c.answers for c in clients)
+            ):
+                game.skip_tick(team)  # the tick alone, and all of them sleep
+                for client in clients:
+                    client.inbox.owed = True
                 continue
-            step = step or encode(msg.notification(STEP, {"game_time": round(now, 3)}))
-            encoded = [encode(message) for message in messages]
-            encoded.append(step)
+            messages = game.collect_messages(team)
+            if not messages and not any(c.answers for c in clients):
+                continue
+            encoded: list[bytes] | None = None
             # Encoded once for all, unless some client hears only part of it.
             mixed = any(m.get("method") == msg.TEAM_MESSAGE for m in messages)
-            for client in self.clients:
-                if client.team is not team or client.closed:
+            for client in clients:
+                shared = client.role != "robot" and not mixed
+                visible = messages if shared else self._visible(client, messages)
+                if client.answers:
+                    visible = [*client.answers, *visible]
+                    client.answers = []
+                batch = game.deliver(team, client.inbox, visible)
+                if batch is None:
                     continue
-                if client.role == "robot" or mixed:
-                    data = [client.encode(m) for m in self._visible(client, messages)]
-                    data.append(step)
-                else:
+                step = step or encode(msg.notification(STEP, {"game_time": round(now, 3)}))
+                if visible is messages and len(batch) == len(messages):
+                    if encoded is None:  # nothing held back or owed: the round as it is
+                        encoded = [encode(message) for message in messages]
+                        encoded.append(step)
                     data = encoded
+                else:
+                    data = [client.encode(m) for m in batch]
+                    data.append(step)
                 if wait and now >= client.sync_until:
                     client.awaiting_sync = True
                     due.append(client)
@@ -304,14 +327,6 @@ class Clock:
                         client.send_encoded(line)
         self._tell_controllers()
         return due
-
-    def _sleep_until(self, team: Team) -> float:
-        """Until when `team` sleeps through game_state ticks: the earliest
-        sleep_until its open clients asked for with their last sync (0.0: awake),
-        as `Game.step_agents` does with an in-process agent's `sleep_until`."""
-        return min(
-            (c.sleep_until for c in self.clients if c.team is team and not c.closed), default=0.0
-        )
 
     @staticmethod
     def _visible(client: Client, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:

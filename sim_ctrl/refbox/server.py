@@ -46,6 +46,7 @@ from typing import Any
 
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.messages import is_number
+from sim_ctrl.protocol.sleep import parse_not_news
 from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
 from sim_ctrl.protocol.wire import WireError, decode, encode
 from sim_ctrl.refbox.client import Client
@@ -500,8 +501,13 @@ class RefboxServer(Clock, Hello):
             text = 'sleep_until must be a game time or "news"'
             client.send(msg.error(request_id, msg.INVALID_PARAMS, text))
             return
+        try:
+            not_news = parse_not_news(params.get("not_news") if isinstance(params, dict) else None)
+        except ValueError as error:
+            client.send(msg.error(request_id, msg.INVALID_PARAMS, str(error)))
+            return
         client.sync_until = float(until) if until is not None else -1.0
-        client.sleep_until = math.inf if sleep == "news" else float(sleep or 0.0)
+        client.inbox.ask(math.inf if sleep == "news" else float(sleep or 0.0), not_news)
         client.missed = 0
         client.awaiting_sync = False
         assert self._loop is not None

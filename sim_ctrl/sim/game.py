@@ -21,6 +21,7 @@ from typing import Any
 
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
+from sim_ctrl.protocol.sleep import Inbox, parse_not_news
 from sim_ctrl.protocol.vocabulary import (
     AgentStatus,
     GamePhase,
@@ -172,10 +173,8 @@ class Game:
         """Per team: [kept, dropped] events of TEAM_EVENT_KINDS."""
         self._outbox: dict[Team, list[dict[str, Any]]] = {team: [] for team in Team}
         self._dirty: dict[Team, set[str]] = {team: set() for team in Team}
-        self._sleep_until: dict[Team, float] = {team: 0.0 for team in Team}
-        """Per team: the game time its in-process agent sleeps until (`Agent.sleep_until`)."""
-        self._owed: set[Team] = set()
-        """Teams whose agent slept through a game_state: their next messages carry one."""
+        self.inboxes: dict[Team, Inbox] = {team: Inbox() for team in Team}
+        """Per team: the sleep of its in-process agent (`Agent.sleep_until`, `not_news`)."""
         self.referee = Referee(self)
 
     # ------------------------------------------------------------------
@@ -283,25 +282,11 @@ class Game:
             "agent_status", team=str(team), status=str(record.status), message=record.message
         )
 
-    def collect_messages(self, team: Team, sleep_until: float = 0.0) -> list[dict[str, Any]]:
-        """Everything `team` should hear now: queued messages plus fresh infos.
-
-        Args:
-            sleep_until: the team's agent sleeps (`Agent.sleep_until`): before
-                this game time a round that brings only the periodic game_state
-                gives nothing, and the next messages include the then current
-                game_state instead.
-        """
+    def collect_messages(self, team: Team) -> list[dict[str, Any]]:
+        """Everything `team` should hear now: fresh infos, then queued messages
+        (who of the team is due to hear them: `sim_ctrl.protocol.sleep.Inbox`)."""
         if not self._dirty[team] and not self._outbox[team]:
             return []  # most rounds: nothing at all for this team
-        if self.now < sleep_until and not self.has_news(team):
-            if msg.GAME_STATE in self._dirty[team]:
-                self._dirty[team].discard(msg.GAME_STATE)
-                self._owed.add(team)
-            return []
-        if team in self._owed and (self._dirty[team] or self._outbox[team]):
-            self._owed.discard(team)
-            self._dirty[team].add(msg.GAME_STATE)
         queued, self._outbox[team] = self._outbox[team], []
         dirty, self._dirty[team] = self._dirty[team], set()
         infos = [
@@ -311,13 +296,35 @@ class Game:
         ]
         return infos + queued
 
-    def has_news(self, team: Team) -> bool:
-        """Whether `team` has more to hear than the periodic game_state (an agent
-        asleep, see `Agent.sleep_until`, is woken by news; the end of the game
-        is news)."""
-        if self.phase is not GamePhase.PRODUCTION:
-            return True
-        return bool(self._outbox[team]) or any(m != msg.GAME_STATE for m in self._dirty[team])
+    def only_tick(self, team: Team) -> bool:
+        """Whether all `team` has to hear is the periodic game_state (in
+        production): a team whose listeners all sleep skips it (`skip_tick`)."""
+        return (
+            self.phase is GamePhase.PRODUCTION
+            and not self._outbox[team]
+            and self._dirty[team] == {msg.GAME_STATE}
+        )
+
+    def skip_tick(self, team: Team) -> None:
+        """Drop the team's pending game_state: its listeners owe themselves the
+        current one (`Inbox.owed`)."""
+        self._dirty[team].discard(msg.GAME_STATE)
+
+    def game_state(self, team: Team) -> dict[str, Any]:
+        """The current game_state notification for `team`."""
+        return msg.notification(msg.GAME_STATE, self.referee.info(team, msg.GAME_STATE))
+
+    def deliver(
+        self, team: Team, inbox: Inbox, messages: list[dict[str, Any]]
+    ) -> list[dict[str, Any]] | None:
+        """`messages` of this round for one listener of `team`: its batch, or
+        None while it sleeps through them (`Inbox.offer`)."""
+        return inbox.offer(
+            self.now,
+            messages,
+            lambda: self.game_state(team),
+            final=self.phase is not GamePhase.PRODUCTION,
+        )
 
     def step_agents(self) -> None:
         """Let every agent react at this instant until nobody has news.
@@ -328,16 +335,24 @@ class Game:
         for _ in range(self.config.max_rounds_per_instant):
             spoke = False
             for team, setup in self.teams.items():
-                record = self.agents.get(team)
-                messages = self.collect_messages(team, self._sleep_until[team])
-                if not messages or setup.agent is None or record is None:
+                if not self._dirty[team] and not self._outbox[team]:
                     continue
-                if record.status is not AgentStatus.OK:
+                record = self.agents.get(team)
+                if setup.agent is None or record is None or record.status is not AgentStatus.OK:
+                    self.collect_messages(team)  # nobody listens
+                    continue
+                inbox = self.inboxes[team]
+                if self.only_tick(team) and inbox.asleep(self.now):
+                    self.skip_tick(team)
+                    inbox.owed = True
+                    continue
+                messages = self.deliver(team, inbox, self.collect_messages(team))
+                if not messages:
                     continue
                 record.calls += 1
                 try:
                     requests = setup.agent.step(self.now, messages)
-                    self._sleep_until[team] = float(setup.agent.sleep_until())
+                    self._ask(inbox, setup.agent)
                 except Exception as error:
                     self._agent_crashed(team, record, error)
                     continue
@@ -346,6 +361,12 @@ class Game:
             self.engine.run_due()
             if not spoke:
                 return
+
+    @staticmethod
+    def _ask(inbox: Inbox, agent: Agent) -> None:
+        """Note the agent's sleep after its step, checked as `sync` checks it."""
+        kinds = agent.not_news()
+        inbox.ask(float(agent.sleep_until()), parse_not_news(list(kinds)) if kinds else ())
 
     def handle_requests(self, team: Team, requests: Any) -> None:
         """Apply an in-process agent's requests; answers go to the team's outbox."""

@@ -81,6 +81,11 @@ class ClipsAgent(Agent):
             out.append(msg.request(msg.SYNC, {}, SYNC_ID))
         return out
 
+    def not_news(self) -> frozenset[str]:
+        """What wakes none of the robots."""
+        kinds = [frozenset(robot.not_news()) for robot in self.robots.values()]
+        return frozenset.intersection(*kinds) if kinds else frozenset()
+
     def sleep_until(self) -> float:
         """The earliest of the robots' answers; 0.0 while a team message waits."""
         if any(self._mail.values()):

@@ -80,6 +80,7 @@ from sim_ctrl.agents.pddl.goals import (
 from sim_ctrl.agents.pddl.mapping import ActionMapping
 from sim_ctrl.agents.pddl.planner import Planner, PlanningError, tidy
 from sim_ctrl.agents.pddl.problem import FillSlideGoal, Knowledge, build_problem
+from sim_ctrl.protocol.sleep import NOT_NEWS_KINDS
 from sim_ctrl.protocol.tasks import ActionFailed, Task, WaitUntil
 
 __all__ = [
@@ -137,6 +138,9 @@ class PddlAgent(GoalSelection, Dispatcher):
     """
 
     name = "pddl"
+    NOT_NEWS = frozenset(NOT_NEWS_KINDS)
+    """Its waits read machine states, its own books and the clock; robots are read
+    when a goal is chosen or planned, after news (TaskAgent.NOT_NEWS)."""
 
     def __init__(self, mapping: ActionMapping | None = None, planner: Planner | None = None):
         super().__init__()
