@@ -181,6 +181,10 @@ def test_an_inbox_awake_or_without_not_news_gets_every_round() -> None:
     inbox.ask(5.0, frozenset({"results"}))
     assert inbox.offer(4.0, [ack], lambda: tick(4.0)) is None
     assert inbox.offer(5.0, [tick(5.0)], lambda: tick(5.0)) == [ack, tick(5.0)]
+    # Awake, a listener gets every round of its team, with nothing of its own too
+    # (a robot that waits for its teammates' answer to its claim); asleep, it does not.
+    assert inbox.offer(6.0, [], lambda: tick(6.0)) == []
+    inbox.ask(7.0)
     assert inbox.offer(6.0, [], lambda: tick(6.0)) is None
 
 
@@ -296,3 +300,24 @@ def test_a_robot_connection_sleeps_while_its_teammate_works() -> None:
         s for s in sleeper.notifications("skill_status") if s["robot"] != "C-R2"
     ]  # a robot hears only its own skills
     assert report["agents"]["CYAN"]["skipped_steps"] == 0
+
+
+def test_clips_robots_in_process_sleep_each_on_its_own_and_play_the_same_game() -> None:
+    def awake_clips() -> Agent:
+        team = make_agent("clips")
+        setup = team.setup
+
+        def wake_all(hello: dict[str, Any]) -> None:
+            setup(hello)
+            for robot in team.robots.values():  # type: ignore[attr-defined]
+                robot.sleep_until = lambda: 0.0
+                robot.not_news = lambda: ()
+
+        team.setup = wake_all  # type: ignore[method-assign]
+        return Awake(team)
+
+    sleeping = play(2, make_agent("clips"), make_agent("greedy"))
+    woken = play(2, awake_clips(), make_agent("greedy"))
+    assert sleeping["events"] == woken["events"]
+    calls = sleeping["agents"]["CYAN"]["calls"], woken["agents"]["CYAN"]["calls"]
+    assert calls[0] < 0.5 * calls[1], calls

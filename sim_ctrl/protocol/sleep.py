@@ -93,16 +93,15 @@ class Inbox:
         game_state: Callable[[], Message],
         final: bool = False,
     ) -> list[Message] | None:
-        """This round's `messages` for the listener: the batch it gets now, or None
-        when it sleeps through them (or there is nothing for it).
+        """A round of the listener's team, with the `messages` it hears (maybe
+        none): the batch it gets now (awake, it gets every round of its team,
+        with nothing of its own too), or None when it sleeps through the round.
 
         Args:
             game_state: makes the current game_state notification (owed after a
                 dropped one, unless the round brings one).
             final: the game is over: everything is delivered.
         """
-        if not messages:
-            return None
         if not final and now < self.sleep_until:
             not_news = self.not_news
             if not any(is_news(m, not_news) for m in messages):

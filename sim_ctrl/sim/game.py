@@ -347,7 +347,7 @@ class Game:
                     inbox.owed = True
                     continue
                 messages = self.deliver(team, inbox, self.collect_messages(team))
-                if not messages:
+                if messages is None:
                     continue
                 record.calls += 1
                 try:

@@ -7,8 +7,10 @@ or `--role central`), it runs one `ClipsRobot` per robot and plays the
 refbox's part between them: each hears only its own robot's skill_status
 and the answers to its own requests, and a team message one of them sends
 reaches the others with the next step, as `team_message` from that robot —
-what the refbox's team channel does (docs/protocol.md). So the in-process
-games of the tests and benchmarks play the same distributed agent.
+what the refbox's team channel does (docs/protocol.md). Each robot sleeps on
+its own, as a robot connection does (`sim_ctrl.protocol.sleep.Inbox`): it is
+stepped only when what it hears wakes it. So the in-process games of the
+tests and benchmarks play the same distributed agent.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any
 from sim_ctrl.agents.clips.robot import TEAM_MESSAGE, TEAM_SEND, ClipsRobot
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
+from sim_ctrl.protocol.sleep import Inbox
 
 SYNC_ID = "clips-team-sync"
 """Id of the sync request that makes the game call us again at the same instant
@@ -32,6 +35,9 @@ class ClipsAgent(Agent):
     def __init__(self) -> None:
         self.robots: dict[str, ClipsRobot] = {}
         self._mail: dict[str, list[dict[str, Any]]] = {}
+        self._inboxes: dict[str, Inbox] = {}
+        self._game_state: dict[str, Any] = msg.notification(msg.GAME_STATE, {})
+        """The latest game_state heard: the current one for a robot that slept through one."""
 
     def setup(self, hello: dict[str, Any]) -> None:
         own = [hello["robot"]] if hello.get("role") == "robot" else list(hello["robots"])
@@ -40,6 +46,7 @@ class ClipsAgent(Agent):
             agent.setup({**hello, "role": "robot", "robot": robot})
             self.robots[robot] = agent
             self._mail[robot] = []
+            self._inboxes[robot] = Inbox()
 
     def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if len(self.robots) == 1:
@@ -47,7 +54,11 @@ class ClipsAgent(Agent):
             return agent.step(now, messages)
         inboxes = {robot: self._mail[robot] for robot in self.robots}
         self._mail = {robot: [] for robot in self.robots}
+        final = False
         for message in messages:
+            if message.get("method") == msg.GAME_STATE:
+                self._game_state = message
+                final = message.get("params", {}).get("phase") != "PRODUCTION"
             if message.get("method") is None:
                 request_id = message.get("id")
                 if request_id == SYNC_ID:
@@ -65,7 +76,13 @@ class ClipsAgent(Agent):
                 inbox.append(message)
         out: list[dict[str, Any]] = []
         for robot, agent in self.robots.items():
-            for request in agent.step(now, inboxes[robot]):
+            sleep = self._inboxes[robot]
+            batch = sleep.offer(now, inboxes[robot], lambda: self._game_state, final=final)
+            if batch is None:
+                continue  # it sleeps through this round, as its robot connection would
+            requests = agent.step(now, batch)
+            sleep.ask(float(agent.sleep_until()), agent.not_news())
+            for request in requests:
                 if request.get("method") == TEAM_SEND:
                     note = msg.notification(
                         TEAM_MESSAGE, {"from": robot, "message": request["params"]["message"]}
