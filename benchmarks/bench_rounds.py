@@ -65,9 +65,11 @@ class Mode(Agent):
         return self.inner.not_news() if self.mode == "now" else ()
 
 
-def play(seed: int, cyan: str, magenta: str, mode: str, kinds: dict[str, Counter[str]]) -> Any:
+def play(
+    seed: int, cyan: str, magenta: str, mode: str, kinds: dict[str, Counter[str]] | None
+) -> Any:
     teams = [
-        Mode(make_agent(name), mode, kinds.setdefault(name, Counter()) if kinds else None)
+        Mode(make_agent(name), mode, None if kinds is None else kinds.setdefault(name, Counter()))
         for name in (cyan, magenta)
     ]
     report = Game(
@@ -96,7 +98,7 @@ def main() -> int:
             events = []
             for mode in modes:
                 counted, log = play(
-                    seed, cyan, magenta, mode, kinds if args.kinds and mode == "now" else {}
+                    seed, cyan, magenta, mode, kinds if args.kinds and mode == "now" else None
                 )
                 calls[mode].append(counted)
                 events.append(log)

@@ -321,3 +321,24 @@ def test_clips_robots_in_process_sleep_each_on_its_own_and_play_the_same_game() 
     assert sleeping["events"] == woken["events"]
     calls = sleeping["agents"]["CYAN"]["calls"], woken["agents"]["CYAN"]["calls"]
     assert calls[0] < 0.5 * calls[1], calls
+
+
+def test_clips_robot_connections_play_the_game_of_clips_in_process() -> None:
+    rules = {"production_time": 180.0, "prepare_loss_probability": 0.1}
+    in_process = Game(
+        3,
+        TeamSetup("A", make_agent("clips"), agent_name="A"),
+        TeamSetup("B", make_agent("greedy"), agent_name="B"),
+        RulesConfig.from_dict(rules),
+    ).play()
+    with running_refbox(seed=3, rules=rules, step_timeout=30.0) as box:
+        robots = [
+            box.agent("clips", {**CYAN, "role": "robot", "robot": f"C-R{n}"}) for n in (1, 2, 3)
+        ]
+        agents = [*robots, box.agent("greedy", MAGENTA)]
+        report = box.join(6 * WAIT)
+        steps = [agent.join().steps for agent in agents]
+    assert report["events"] == in_process["events"]
+    assert report["points"] == in_process["points"]
+    # Each robot connection sleeps on its own: none takes every step of its team.
+    assert max(steps[:3]) < in_process["agents"]["CYAN"]["calls"], steps
