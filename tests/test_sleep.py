@@ -13,7 +13,15 @@ import math
 from typing import Any
 
 import pytest
-from refbox_helpers import CYAN, MAGENTA, SHORT_GAME, WAIT, LineClient, running_refbox
+from refbox_helpers import (
+    CYAN,
+    MAGENTA,
+    SHORT_GAME,
+    WAIT,
+    LineClient,
+    running_refbox,
+    wait_until,
+)
 from scripted import Awake
 
 from sim_ctrl.agents import make_agent
@@ -332,10 +340,15 @@ def test_clips_robot_connections_play_the_game_of_clips_in_process() -> None:
         RulesConfig.from_dict(rules),
     ).play()
     with running_refbox(seed=3, rules=rules, step_timeout=30.0) as box:
-        robots = [
-            box.agent("clips", {**CYAN, "role": "robot", "robot": f"C-R{n}"}) for n in (1, 2, 3)
-        ]
-        agents = [*robots, box.agent("greedy", MAGENTA)]
+        agents = []
+        for n in (1, 2, 3):
+            # One after the other: a step's requests are applied in connection order.
+            agents.append(box.agent("clips", {**CYAN, "role": "robot", "robot": f"C-R{n}"}))
+            wait_until(
+                lambda n=n: any(c.robot == f"C-R{n}" for c in list(box.server.clients)),
+                what=f"C-R{n} connected",
+            )
+        agents.append(box.agent("greedy", MAGENTA))
         report = box.join(6 * WAIT)
         steps = [agent.join().steps for agent in agents]
     assert report["events"] == in_process["events"]

@@ -125,6 +125,12 @@ class TaskAgent(Agent):
         """Called after a robot's task ended with an uncaught failure."""
         log.debug("%s: task failed: %s", robot, error)
 
+    def idle_until(self, robot: str) -> float:
+        """For `sleep_until`: until when `next_task(robot)` gives None without news
+        (asked for a robot without a task after a step; 0.0, the default: it may
+        give a task at any round; math.inf: only news can change that)."""
+        return 0.0
+
     # ---- helpers for tasks -----------------------------------------------
     def request(self, method: str, params: dict[str, Any]) -> int:
         request_id = next(self._ids)
@@ -165,8 +171,9 @@ class TaskAgent(Agent):
         for a lock another robot holds, waits with `WaitUntil.wakes` set (until
         then, or its timeout), or waits for a sent prepare to be taken (until
         it is due to be sent again, or its timeout; the machine's state is
-        news). 0.0 as soon as one robot could act on the clock alone (a wait
-        of unknown kind, a condition already true, a robot without a task)."""
+        news), or has no task and `idle_until` says until when it needs none.
+        0.0 as soon as one robot could act on the clock alone (a wait of
+        unknown kind, a condition already true, a robot that may take a task)."""
         world = self.world
         if world is None or not world.running:
             return 0.0
@@ -201,6 +208,11 @@ class TaskAgent(Agent):
                 until = min(until, action.started + action.timeout)
                 if action.sent_at is not None:
                     until = min(until, action.sent_at + action.resend_after)
+            elif running is None:
+                idle = self.idle_until(robot)
+                if idle <= world.time:
+                    return 0.0
+                until = min(until, idle)
             else:
                 return 0.0
         return until

@@ -227,6 +227,33 @@ class PddlAgent(GoalSelection, Dispatcher):
         job = self.jobs[robot] = Job(robot, goal, orders_seen=frozenset(world.orders))
         return self._run(job)
 
+    def idle_until(self, robot: str) -> float:
+        """Until when `next_task` gives `robot` no goal without news: the goal
+        choice reads the clock only where a cooldown or a stale machine's grace
+        ends, an order comes into reach (`HOLD_LIMIT`) or out of it (the end of
+        the game; overtime at the end of production) — and in the ranking of
+        ring products, which moves with the clock: while a ring product that
+        would give a goal waits behind a better one, the robot is asked every
+        round (sleep_until)."""
+        world = self.world
+        assert world is not None
+        if not world.machines or robot in self.parking_robots or robot not in world.robots:
+            return 0.0
+        if self.choose_goal(robot) is not None:
+            return 0.0
+        pending = self.pending()
+        for order in self._ranked_orders():
+            if order.ring_colors and self._order_or_prerequisite(order, pending) is not None:
+                return 0.0
+        end = self._game_end()
+        times = [*self.cooldown.values(), *(since + STALE_GRACE for since in self.stale.values())]
+        if not world.overtime:
+            times.append(self.production_end)
+        for order in world.orders.values():
+            seconds = order_seconds(order, world.config)
+            times += [order.delivery_period_begin - seconds - HOLD_LIMIT, end - seconds]
+        return min((t for t in times if t > world.time), default=math.inf)
+
     # ---- planning ---------------------------------------------------------
     def _plan(self, job: Job) -> None:
         """(Re)plan `job` from the current state; PlanningError if there is no plan."""

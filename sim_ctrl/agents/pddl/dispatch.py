@@ -108,7 +108,8 @@ class Requirement:
         what = f"{self.lock or 'the machine'} to have {self.what}"
         for _ in range(LOCK_ROUNDS):
             if self.condition is not None:
-                yield WaitUntil(self.condition, timeout=GUARD_TIMEOUT, what=what)
+                # Machine states and the books: news (or this step's work).
+                yield WaitUntil(self.condition, timeout=GUARD_TIMEOUT, what=what, wakes=math.inf)
             if self.lock is not None and agent.locks.get(self.lock) != robot:
                 yield Acquire(self.lock, timeout=LOCK_TIMEOUT)
             if self.condition is None or self.condition(world):
