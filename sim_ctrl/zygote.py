@@ -56,13 +56,26 @@ ENTRY_MODULES = ("sim_ctrl.cli.refbox", "sim_ctrl.cli.rungame", "sim_ctrl.cli.ag
 `main` comes from one of them is forked; anything else is exec'd."""
 PRELOAD = (
     *ENTRY_MODULES,
+    "sim_ctrl.cli.fastpath",
     "sim_ctrl.agents.idle",
     "sim_ctrl.agents.greedy",
     "sim_ctrl.agents.pddl.agent",
     "sim_ctrl.agents.clips.team",
+    "encodings.idna",
+    "importlib.readers",
+    "importlib.resources.readers",
 )
-"""Imported before the first fork: the entry points and the reference agents
-rcll-agent would import (a module that fails to import is left to the child)."""
+"""Imported before the first fork: the entry points, the reference agents rcll-agent
+would import, and what game processes import as they run (`python -X importtime`:
+the idna codec for host names, the pddl agent's resource reader); a module that
+fails to import is left to the child."""
+COMMANDS = {
+    "sim_ctrl.cli.refbox": "refbox",
+    "sim_ctrl.cli.rungame": "run_game",
+    "sim_ctrl.cli.agent": "agent",
+}
+"""The command function of each entry module: its command line parameters are read
+(`sim_ctrl.cli.fastpath`, cached) before the first fork."""
 ROOM_ENV = "SIM_CTRL_FORK_SERVER_ROOM"
 """Padding variable in the fork server's environment: room for a child's `environ`."""
 MAX_MESSAGE = 1 << 20
@@ -433,6 +446,11 @@ def _preload() -> None:
     for module in PRELOAD:
         with contextlib.suppress(Exception):
             importlib.import_module(module)
+    with contextlib.suppress(Exception):
+        from sim_ctrl.cli import fastpath
+
+        for module, command in COMMANDS.items():
+            fastpath._params(getattr(sys.modules[module], command))
     gc.collect()
     gc.freeze()  # the children's collections skip what they share (fewer copied pages)
 

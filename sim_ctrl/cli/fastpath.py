@@ -25,6 +25,7 @@ a file type) fails to evaluate: not plain.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import os
 import sys
@@ -120,8 +121,10 @@ def _plain_type(annotation: Any) -> Callable[[str], Any] | None:
     return None
 
 
-def _params(function: Callable[..., Any]) -> list[_Param] | None:
-    """The parameters, if every one is plain; None otherwise."""
+@functools.cache
+def _params(function: Callable[..., Any]) -> tuple[_Param, ...] | None:
+    """The parameters, if every one is plain; None otherwise. Cached: the local
+    backend's fork server reads the game commands' once for all its children."""
     try:
         target = inspect.unwrap(function)
         hints = _hints(target)
@@ -158,10 +161,10 @@ def _params(function: Callable[..., Any]) -> list[_Param] | None:
         params.append(
             _Param(name, convert, option, names, envvars, parameter.default, required, multiple)
         )
-    return params
+    return tuple(params)
 
 
-def _parse(params: list[_Param], argv: list[str]) -> dict[str, Any] | None:
+def _parse(params: tuple[_Param, ...], argv: list[str]) -> dict[str, Any] | None:
     by_name = {n: p for p in params if p.option for n in p.names}
     positional = [p for p in params if not p.option]
     given: dict[str, str] = {}
