@@ -194,11 +194,16 @@ class PddlAgent(GoalSelection, Dispatcher):
             self.max_ring_jobs = 1
 
     # ---- knowledge base updating ------------------------------
-    def _sync(self) -> None:
-        """Fold the machine states into our own counts (a BROKEN machine loses all)."""
+    def _sync(self) -> Pending:
+        """Fold the machine states into our own counts (a BROKEN machine loses all).
+
+        Returns what the robots' plans will still do (`pending`), which this
+        does not change.
+        """
         world = self.world
         assert world is not None
-        busy = self.pending().machines
+        pending = self.pending()
+        busy = pending.machines
         for name, machine in world.machines.items():
             before = self.seen_states.get(name)
             if machine.state == "BROKEN" or before == "BROKEN" != machine.state:
@@ -210,6 +215,7 @@ class PddlAgent(GoalSelection, Dispatcher):
             self.seen_states[name] = machine.state
             if machine.state not in ("PREPARED", "DOWN"):
                 self.stale.pop(name, None)
+        return pending
 
     # ---- choosing goals -----------------------------------------------------
     def next_task(self, robot: str) -> Task | None:
@@ -218,8 +224,7 @@ class PddlAgent(GoalSelection, Dispatcher):
         info = world.robots.get(robot)
         if info is None or robot in self.parking_robots:
             return None
-        self._sync()
-        goal = self.choose_goal(robot)
+        goal = self.choose_goal(robot, self._sync())
         if goal is None:
             if info.in_field and info.location in self.exclusive:
                 return self._park(robot)

@@ -264,13 +264,17 @@ class GoalSelection(TaskAgent):
         assert self.world is not None
         return self.cooldown.get(key, -math.inf) > self.world.time
 
-    def choose_goal(self, robot: str) -> Goal | None:
-        """The most useful goal for `robot` now, or None (goal selection)."""
+    def choose_goal(self, robot: str, pending: Pending | None = None) -> Goal | None:
+        """The most useful goal for `robot` now, or None (goal selection).
+
+        `pending`: `self.pending()` if the caller has it already.
+        """
         world = self.world
         assert world is not None
         if not world.machines:
             return None  # no machine info yet: nothing to plan with
-        pending = self.pending()
+        if pending is None:
+            pending = self.pending()
         for machine, since in sorted(self.stale.items()):
             waited = world.time - since >= STALE_GRACE
             if waited and machine not in pending.machines and not self._cooling(machine):
@@ -303,6 +307,7 @@ class GoalSelection(TaskAgent):
             if isinstance(job.goal, DeliverGoal) and job.goal.order.ring_colors
         )
         ranked: list[tuple[float, int, int, Order]] = []
+        c0, ring = order_estimates(world.config)  # what order_seconds adds up, once
         for order in world.orders.values():
             if order.remaining(world.color) - working[order.id] <= 0:
                 continue
@@ -310,7 +315,7 @@ class GoalSelection(TaskAgent):
                 continue
             if order.ring_colors and ring_jobs >= self.max_ring_jobs:
                 continue
-            done = world.time + order_seconds(order, world.config)
+            done = world.time + (c0 + ring * len(order.ring_colors))
             start, end = order.delivery_period_begin, order.delivery_period_end
             if max(done, start) > self._game_end() or start - done > HOLD_LIMIT:
                 continue

@@ -6,7 +6,8 @@ bindings, and sends the returned skill string (docs/protocol.md) to the robot. T
 the translation of rc11-sim-ctrl's ``rosplan_interface_behaviorengine``:
 a mapping from operator name to a skill string template, loaded from
 YAML; `ActionMapping.packaged` loads the one shipped for our domain
-(``action_mapping.yaml`` beside this module).
+(``action_mapping.yaml`` beside this module; its plain lines are read
+without PyYAML, which a pddl agent's process then never imports).
 
 Template syntax. Text outside substitutions is copied as is. A
 substitution ``?(varname)M`` is replaced by the value of the operator
@@ -60,8 +61,6 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import yaml
-
 _log = logging.getLogger(__name__)
 
 PACKAGED_MAPPING = "action_mapping.yaml"
@@ -85,6 +84,31 @@ MODIFIERS = "sSyYif"
 # skill strings.
 _STEP_OPENERS = ("|/", "||")
 _GAP = " \t"
+_PLAIN_ENTRY = re.compile(r"([a-z][a-z0-9]*(?:-[a-z0-9]+)*): '([^'\x00-\x1f\x7f-\x9f]*)'")
+"""A line ``operator: 'template'``: a plain key and a single-quoted scalar without quotes."""
+_YAML_WORDS = frozenset({"y", "n", "yes", "no", "on", "off", "true", "false", "null"})
+"""Plain keys YAML 1.1 reads as booleans or null, not as strings."""
+
+
+def _plain_entries(text: str) -> dict[str, str] | None:
+    """The mapping `yaml.safe_load` reads from `text` if every line is plain, else None.
+
+    Plain: blank lines, whole-line comments and ``operator: 'template'``
+    lines with distinct keys (what the packaged file holds); anything else
+    is left to PyYAML.
+    """
+    entries: dict[str, str] = {}
+    for line in text.splitlines():
+        stripped = line.strip()
+        if not stripped or line.startswith("#"):
+            continue
+        match = _PLAIN_ENTRY.fullmatch(line)
+        if match is None or match[1] in entries or match[1] in _YAML_WORDS:
+            return None
+        entries[match[1]] = match[2]
+    return entries or None
+
+
 _PARAMETER_NAME = re.compile(r"[A-Za-z0-9_-]+")
 _INTEGER = re.compile(r"[+-]?[0-9]+")
 _DIGITS = "0123456789"
@@ -190,10 +214,14 @@ class ActionMapping:
             MappingError: The text is not YAML, its top level is not a mapping
                 of strings to strings, or a template does not parse.
         """
-        try:
-            data: Any = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise MappingError(f"{source}: not valid YAML: {e}") from e
+        data: Any = _plain_entries(text)
+        if data is None:
+            import yaml  # only for what _plain_entries does not read (~10 ms of import)
+
+            try:
+                data = yaml.safe_load(text)
+            except yaml.YAMLError as e:
+                raise MappingError(f"{source}: not valid YAML: {e}") from e
         if not isinstance(data, dict):
             raise MappingError(
                 f"{source}: expected a mapping of operator name to skill string template, "

@@ -16,7 +16,8 @@ how it is computed:
   pyperplan's heap; an operator adds up its preconditions' distances as
   they are expanded (they are final then) instead of summing them again;
 - a state's heuristic value and relaxed plan are computed once per search
-  (they depend only on the state).
+  (they depend only on the state): a state expanded was valued as a
+  successor before, and its relaxed plan (which gives the value) is kept.
 
 Nothing here iterates a set of strings, so plans do not depend on the
 string hash seed either.
@@ -54,59 +55,71 @@ class FastFF:
         self.add = task.add
         self.goals = task.goals
         self.counters = [len(pre) for pre in task.pre]
+        self.depth = 16
+        """Cost buckets a forward pass starts with (grows to the largest cost seen)."""
         self.zeros = [0] * len(task.pre)
         self.unreached = [INFINITY] * (facts + 1)
         self.no_achiever = [-1] * (facts + 1)
         self.goal_flags = bytearray(facts + 1)
         for goal in task.goals:
             self.goal_flags[goal] = 1
-        self.with_start: dict[frozenset[int], float] = {}
-        self.with_plan: dict[frozenset[int], tuple[float, frozenset[int] | None]] = {}
-        self.same_passes = not precondition_of[self.start]
-        """No operator without preconditions: queuing "start" changes nothing."""
+        Values = dict[frozenset[int], tuple[float, frozenset[int] | None]]
+        self.with_start: Values = {}
+        """State to its value and relaxed plan, with "start" queued (pyperplan's `__call__`)."""
+        self.without_start: Values = self.with_start if not precondition_of[self.start] else {}
+        """The same without "start" (`calc_h_with_plan`): one table when no operator lacks
+        preconditions, since "start" then expands nothing and the passes are the same."""
 
     def _forward(self, state: frozenset[int], with_start: bool) -> tuple[list[float], list[int]]:
-        """Distances and cheapest achievers after the forward pass from `state`."""
+        """Distances and cheapest achievers after the forward pass from `state`.
+
+        pyperplan's loop pops a fact, counts it if it is a goal, expands it
+        unless it was expanded before, and stops once every goal has been
+        popped: a fact popped again was counted and expanded the first time,
+        so it is skipped here, and the count is checked after a goal's expansion.
+        """
         distance = self.unreached[:]
         achiever = self.no_achiever[:]
-        counter = self.counters[:]
-        cost_so_far = self.zeros[:]
-        expanded = bytearray(len(distance))
-        pending = self.goal_flags[:]
         remaining = len(self.goals)
         first = sorted(state)
         for fact in first:
             distance[fact] = 0
-        if with_start:
-            first.insert(0, self.start)
-        buckets = [first]
         if not remaining:
             return distance, achiever
-        precondition_of, add = self.precondition_of, self.add
+        if with_start:
+            first.insert(0, self.start)
+        counter = self.counters[:]
+        cost_so_far = self.zeros[:]
+        expanded = bytearray(len(distance))
+        goal_flags, precondition_of, add = self.goal_flags, self.precondition_of, self.add
+        buckets = [first]
+        buckets += [[] for _ in range(self.depth)]
+        top = len(buckets)
         level = 0
-        while level < len(buckets):
+        while level < top:
             for fact in buckets[level]:
-                if pending[fact]:
-                    pending[fact] = 0
-                    remaining -= 1
-                if not expanded[fact]:
-                    expanded[fact] = 1
-                    for op in precondition_of[fact]:
-                        left = counter[op] - 1
-                        counter[op] = left
-                        total = cost_so_far[op] + level
+                if expanded[fact]:
+                    continue
+                expanded[fact] = 1
+                for op in precondition_of[fact]:
+                    total = cost_so_far[op] + level
+                    if counter[op] > 1:  # preconditions left to expand
+                        counter[op] -= 1
                         cost_so_far[op] = total
-                        if left <= 0:
-                            cost = total + 1
-                            for effect in add[op]:
-                                if cost < distance[effect]:
-                                    distance[effect] = cost
-                                    achiever[effect] = op
-                                    while len(buckets) <= cost:
-                                        buckets.append([])
-                                    buckets[cost].append(effect)
-                if not remaining:
-                    return distance, achiever
+                        continue
+                    cost = total + 1
+                    for effect in add[op]:
+                        if cost < distance[effect]:
+                            distance[effect] = cost
+                            achiever[effect] = op
+                            if cost >= top:
+                                buckets += [[] for _ in range(cost + 1 - top)]
+                                top = self.depth = cost + 1
+                            buckets[cost].append(effect)
+                if goal_flags[fact]:
+                    remaining -= 1
+                    if not remaining:
+                        return distance, achiever
             level += 1
         return distance, achiever
 
@@ -115,40 +128,35 @@ class FastFF:
     ) -> tuple[float, frozenset[int] | None]:
         """The FF value and the relaxed plan's operators (OrderedFF's backward pass)."""
         goals = self.goals
-        if sum(distance[goal] for goal in goals) == INFINITY:
-            return INFINITY, None
+        for goal in goals:
+            if distance[goal] == INFINITY:
+                return INFINITY, None
         plan: set[int] = set()
         queue = list(goals)
-        closed = set(goals)
+        closed = self.goal_flags[:]
         pre = self.pre
         while queue:
             op = achiever[queue.pop()]
             if op >= 0 and op not in plan:
                 for fact in pre[op]:
-                    if fact not in closed:
+                    if not closed[fact]:
                         queue.append(fact)
-                        closed.add(fact)
+                        closed[fact] = 1
                 plan.add(op)
         return len(plan), frozenset(plan)
 
     def value(self, state: frozenset[int]) -> float:
         """The FF value of `state` (the forward pass queues "start")."""
         known = self.with_start.get(state)
-        if known is not None:
-            return known
-        if self.same_passes and state in self.with_plan:
-            return self.with_plan[state][0]
-        value = self._relaxed_plan(*self._forward(state, with_start=True))[0]
-        self.with_start[state] = value
-        return value
+        if known is None:
+            known = self.with_start[state] = self._relaxed_plan(*self._forward(state, True))
+        return known[0]
 
     def value_and_plan(self, state: frozenset[int]) -> tuple[float, frozenset[int] | None]:
         """The FF value and relaxed plan of `state` (no "start", as pyperplan's)."""
-        known = self.with_plan.get(state)
+        known = self.without_start.get(state)
         if known is None:
-            known = self.with_plan[state] = self._relaxed_plan(
-                *self._forward(state, with_start=False)
-            )
+            known = self.without_start[state] = self._relaxed_plan(*self._forward(state, False))
         return known
 
 
