@@ -186,6 +186,7 @@ class GoalSelection(TaskAgent):
     production_end: float
     overtime: float
     max_ring_jobs: int
+    _estimates: tuple[dict[str, Any], tuple[float, float]] | None = None
 
     # ---- what the other robots' plans will do -------------------
     def pending(self, exclude: str | None = None) -> Pending:
@@ -307,9 +308,10 @@ class GoalSelection(TaskAgent):
             if isinstance(job.goal, DeliverGoal) and job.goal.order.ring_colors
         )
         ranked: list[tuple[float, int, int, Order]] = []
-        c0, ring = order_estimates(world.config)  # what order_seconds adds up, once
+        c0, ring = self._order_estimates()  # what order_seconds adds up, once
+        color = world.color
         for order in world.orders.values():
-            if order.remaining(world.color) - working[order.id] <= 0:
+            if order.remaining(color) - working[order.id] <= 0:
                 continue
             if self._cooling(f"order-{order.id}"):
                 continue
@@ -324,6 +326,15 @@ class GoalSelection(TaskAgent):
             ranked.append((-rate, end, order.id, order))
         ranked.sort(key=lambda entry: entry[:3])
         return [entry[3] for entry in ranked]
+
+    def _order_estimates(self) -> tuple[float, float]:
+        """`order_estimates` of the game's rules (computed once: the rules do not change)."""
+        assert self.world is not None
+        config = self.world.config
+        known = self._estimates
+        if known is None or known[0] is not config:
+            known = self._estimates = (config, order_estimates(config))
+        return known[1]
 
     def _game_end(self) -> float:
         assert self.world is not None
@@ -368,8 +379,9 @@ class GoalSelection(TaskAgent):
         world = self.world
         assert world is not None
         need: Counter[str] = Counter()
+        color = world.color
         for order in world.orders.values():
-            if order.remaining(world.color) > 0:
+            if order.remaining(color) > 0:
                 for rs, n in ring_bases_needed(world, order).items():
                     need[rs] += n
         stations = [f"{self.prefix}-RS1", f"{self.prefix}-RS2"]
