@@ -152,7 +152,7 @@ class LineBuffer:
         self._buffer = bytearray()
         self._discarding = False
 
-    def feed(self, data: bytes) -> list[bytes | WireError]:
+    def feed(self, data: bytes | memoryview) -> list[bytes | WireError]:
         """Add received bytes; return complete lines (or an error per refused line)."""
         out: list[bytes | WireError] = []
         self._buffer.extend(data)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from typing import TYPE_CHECKING, Any
 
 from sim_ctrl.protocol import messages as msg
@@ -36,6 +37,8 @@ without letting the event loop run (instants nobody is waited at: every
 client asleep, unresponsive or gone)."""
 LAST_SYNC_SECONDS = 0.5
 """Wall seconds the refbox waits at most for the answers to the game's last step."""
+CLOCK_RESOLUTION = time.get_clock_info("monotonic").resolution
+"""How early the event loop may run a timer (seconds)."""
 
 
 class Clock:
@@ -50,6 +53,9 @@ class Clock:
         _wake: asyncio.Event
         _clock_used: dict[Team, float]
         _clock_spent_at: dict[Team, float]
+        _round: _Round | None
+        _round_deadline: float
+        _round_timer: asyncio.TimerHandle | None
 
         def _tell_controllers(self) -> None: ...
         def _drop(self, client: Client) -> None: ...
@@ -115,18 +121,45 @@ class Clock:
 
     async def _wait_round(self, pending: set[Client], seconds: float) -> None:
         """Wait until every client in `pending` synced (or closed), at most `seconds`.
-        One future per round, not a task per client: rounds are many and short."""
-        assert self._loop is not None
-        round_ = _Round(pending, self._loop.create_future())
+        One future per round, not a task per client, and no timer of its own: rounds
+        are many and short, so one timer (`_round_timer`) serves them all, moved on
+        to the running round's deadline whenever it goes off before it."""
+        loop = self._loop
+        assert loop is not None
+        round_ = _Round(pending, loop.create_future())
         for client in pending:
             client.waited_in = round_
-        timer = self._loop.call_later(seconds, _end, round_.done)
+        deadline = loop.time() + seconds
+        self._round, self._round_deadline = round_, deadline
+        timer = self._round_timer
+        if timer is None or timer.when() > deadline:
+            if timer is not None:
+                timer.cancel()
+            self._round_timer = loop.call_at(deadline, self._round_timeout)
         try:
             await round_.done
         finally:
-            timer.cancel()
+            self._round = None
             for client in round_.pending:
                 client.waited_in = None
+
+    def _round_timeout(self) -> None:
+        """The round timer went off: end the running round if its deadline came
+        (the loop runs a timer up to its clock resolution early), else wait on."""
+        loop = self._loop
+        assert loop is not None
+        self._round_timer = None
+        if self._round is None:
+            return
+        if loop.time() + CLOCK_RESOLUTION >= self._round_deadline:
+            _end(self._round.done)
+        else:
+            self._round_timer = loop.call_at(self._round_deadline, self._round_timeout)
+
+    def _stop_round_timer(self) -> None:
+        if self._round_timer is not None:
+            self._round_timer.cancel()
+            self._round_timer = None
 
     async def _last_syncs(self, due: list[Client]) -> None:
         """Give the clients a moment to answer the last step (the game is over,
@@ -150,29 +183,33 @@ class Clock:
         client synced. A team whose clock runs out is not waited for again (it
         plays on at whatever speed it answers); the others are waited for the rest
         of the step timeout (with two teams, two rounds at most)."""
-        assert self._loop is not None
-        started = self._loop.time()
+        loop = self._loop
+        assert loop is not None
+        started = round_start = loop.time()
         while pending:
             teams = {c.team for c in pending}
-            rest = self.settings.step_timeout - (self._loop.time() - started)
-            limit = min([rest, *(self._clock_left(team) for team in teams)])
+            limit = self.settings.step_timeout - (round_start - started)
+            for team in teams:
+                limit = min(limit, self._clock_left(team))
             if limit <= 0:
                 return
-            round_start = self._loop.time()
             await self._wait_round(set(pending), limit)
-            now = self._loop.time()
+            now = loop.time()
             for team in teams:
-                clients = [c for c in pending if c.team is team]
-                if any(c.awaiting_sync and not c.closed for c in clients):
-                    finished = now
-                else:
-                    finished = max((c.synced_at for c in clients), default=now)
+                finished = 0.0
+                for c in pending:
+                    if c.team is team:
+                        if c.awaiting_sync and not c.closed:
+                            finished = now
+                            break
+                        finished = max(finished, c.synced_at)
                 self._charge(team, max(0.0, min(finished, now) - round_start))
             pending = {
                 c
                 for c in pending
                 if c.awaiting_sync and not c.closed and self._clock_left(c.team) > 0
             }
+            round_start = now
 
     def _charge(self, team: Team | None, seconds: float) -> None:
         if team is None:

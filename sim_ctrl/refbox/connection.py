@@ -1,6 +1,6 @@
 """The refbox's reading side of one TCP connection, as an asyncio Protocol.
 
-`Connection.data_received` splits the bytes into lines (`LineBuffer`, which
+`Connection.buffer_updated` splits the bytes into lines (`LineBuffer`, which
 refuses over-long ones) and hands each line to the server at once, in the
 same event-loop pass: no reader task, no future per read. A lockstep round
 thus costs one pass to read a client's sync and one to run the next round.
@@ -35,11 +35,18 @@ DRAIN_SECONDS = 1.0
 """Wall seconds reading waits at most for a client that does not read its output."""
 
 
-class Connection(asyncio.Protocol):
-    """One accepted connection: lines in, to the server; flow control both ways."""
+class Connection(asyncio.BufferedProtocol):
+    """One accepted connection: lines in, to the server; flow control both ways.
 
-    def __init__(self, server: RefboxServer):
+    A buffered protocol: the transport reads into `read_buffer` (`recv_into`),
+    one buffer shared by all connections of the server, since each read is
+    handed on before the next; `sock.recv` would allocate (and with asyncio's
+    256 KiB reads, map and unmap) a buffer per read.
+    """
+
+    def __init__(self, server: RefboxServer, read_buffer: memoryview):
         self.server = server
+        self.read_buffer = read_buffer
         self.client: Client | None = None
         self.lines = LineBuffer(server.settings.max_line_bytes)
         self.transport: asyncio.Transport | None = None
@@ -59,11 +66,14 @@ class Connection(asyncio.Protocol):
         self.transport = transport
         self.client = self.server._accepted(self, transport)
 
-    def data_received(self, data: bytes) -> None:
+    def get_buffer(self, sizehint: int) -> memoryview:
+        return self.read_buffer
+
+    def buffer_updated(self, nbytes: int) -> None:
         client = self.client
         if client is None or client.closed:
             return
-        items = self.lines.feed(data)
+        items = self.lines.feed(self.read_buffer[:nbytes])
         if self.holding:
             self.held.extend(items)
             return

@@ -49,7 +49,7 @@ from sim_ctrl.protocol.messages import is_number
 from sim_ctrl.protocol.sleep import parse_not_news
 from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
 from sim_ctrl.protocol.wire import WireError, decode, encode
-from sim_ctrl.refbox.client import Client
+from sim_ctrl.refbox.client import Client, _Round
 from sim_ctrl.refbox.clock import Clock
 from sim_ctrl.refbox.connection import Connection
 from sim_ctrl.refbox.guard import AcceptErrors, HelloThrottle, TokenBucket
@@ -68,6 +68,8 @@ _ = build_report  # Game.report imports it at the end of the game, when a flood 
 log = logging.getLogger(__name__)
 
 HELLO = "hello"
+READ_BYTES = 64 * 1024
+"""Bytes read from a connection at most at once."""
 GAME_OVER = "game_over"
 POINTS = "points"
 CONTROL_KEY_BYTES = 16
@@ -128,6 +130,10 @@ class RefboxServer(Clock, Hello):
         """Wall seconds each team kept the lockstep game waiting (its chess clock)."""
         self._clock_spent_at: dict[Team, float] = {}
         self._overdue = 0
+        self._round: _Round | None = None
+        """The lockstep round being waited for (clock.py `_wait_round`)."""
+        self._round_deadline = 0.0
+        self._round_timer: asyncio.TimerHandle | None = None
         self._state_told: tuple[int, str, int] | None = None
 
     @staticmethod
@@ -153,8 +159,9 @@ class RefboxServer(Clock, Hello):
 
     async def _serve(self, ready: asyncio.Event | None) -> dict[str, Any]:
         assert self._loop is not None
+        read_buffer = memoryview(bytearray(READ_BYTES))
         server = await self._loop.create_server(
-            lambda: Connection(self), self.settings.host, self.settings.port
+            lambda: Connection(self, read_buffer), self.settings.host, self.settings.port
         )
         self.port = server.sockets[0].getsockname()[1]
         log.info("refbox listening on %s:%d", self.settings.host, self.port)
@@ -177,6 +184,7 @@ class RefboxServer(Clock, Hello):
                 client.abort()
             report = self._finish()
         finally:
+            self._stop_round_timer()
             server.close()
             for client in list(self.clients):
                 await self._drain(client)
