@@ -8,6 +8,7 @@ reference agents and any Python agent over the wire.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -117,6 +118,12 @@ class World:
     skills: dict[str, SkillUpdate] = field(default_factory=dict)
     responses: dict[Any, Message] = field(default_factory=dict)
     beacons: dict[str, Message] = field(default_factory=dict)
+    _seen: dict[tuple[str, str], tuple[Message, Any]] = field(
+        default_factory=dict, repr=False, compare=False
+    )
+    """The last machine_info / robot_info entry of each machine and robot and the
+    record made of it: an entry that did not change keeps its record (most of a
+    game's infos change one entry of many)."""
 
     @property
     def color(self) -> str:
@@ -154,7 +161,10 @@ class World:
                 self.points = (params["points_cyan"], params["points_magenta"])
                 self.time = max(self.time, float(params["game_time"]))
             elif method == msg.MACHINE_INFO:
-                self.machines = {m["name"]: Machine.from_message(m) for m in params["machines"]}
+                self.machines = {
+                    m["name"]: self._record(msg.MACHINE_INFO, m, Machine.from_message)
+                    for m in params["machines"]
+                }
             elif method == msg.ORDER_INFO:
                 self.orders = {o["id"]: Order.from_message(o) for o in params["orders"]}
             elif method == msg.RING_INFO:
@@ -162,7 +172,10 @@ class World:
                     ring["ring_color"]: ring["raw_material"] for ring in params["rings"]
                 }
             elif method == msg.ROBOT_INFO:
-                self.robots = {r["name"]: Robot.from_message(r) for r in params["robots"]}
+                self.robots = {
+                    r["name"]: self._record(msg.ROBOT_INFO, r, Robot.from_message)
+                    for r in params["robots"]
+                }
             elif method == msg.SKILL_STATUS:
                 self.skills[params["robot"]] = SkillUpdate(
                     params["robot"],
@@ -173,3 +186,13 @@ class World:
                 )
             elif method == msg.BEACON:
                 self.beacons[params["robot"]] = params
+
+    def _record(self, kind: str, entry: Message, make: Callable[[Message], Any]) -> Any:
+        """The record of an info entry, made anew only when the entry changed."""
+        key = (kind, entry["name"])
+        seen = self._seen.get(key)
+        if seen is not None and seen[0] == entry:
+            return seen[1]
+        record = make(entry)
+        self._seen[key] = (entry, record)
+        return record
