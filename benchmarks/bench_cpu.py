@@ -17,7 +17,10 @@ games as game.yaml.j2 renders them):
    interleaved: the wall time of the game itself (a controller connection
    starts it once both agents are connected and waits for game_over; process
    start-up is not counted) against `Game.play()`, and their ratio (goal
-   <= 1.5), with the in-process CPU seconds per game (goal <= 0.1).
+   <= 1.5), with the in-process CPU seconds per game (goal <= 0.1), and
+   what one lockstep round costs: the CPU seconds the refbox and the agents
+   spent from start_game to game_over (/proc/PID/schedstat, without their
+   start-up) per step the agents answered.
 
 CPU is measured, not wall time, because the machine may be shared: each
 container's command runs under a small wrapper (this file, run with
@@ -257,8 +260,31 @@ def cpu_table(run: Run) -> float:
     return total
 
 
-def tcp_game(seed: int) -> float:
-    """Wall seconds of one lockstep greedy-vs-greedy game over TCP, start to game_over."""
+@dataclasses.dataclass
+class TcpGame:
+    """One lockstep game over TCP: its wall time and what each round cost."""
+
+    wall: float
+    steps: int
+    """Steps the two agents answered (each a lockstep round the refbox waited for)."""
+    refbox_cpu: float
+    agent_cpu: float
+    """CPU seconds of the refbox and of both agents from start_game to game_over."""
+
+
+def on_cpu(pid: int) -> float:
+    """Seconds process `pid` (its main thread) has run on a CPU, in nanoseconds'
+    resolution (/proc/PID/schedstat); 0.0 where the kernel does not say."""
+    try:
+        with open(f"/proc/{pid}/schedstat", encoding="ascii") as stat:
+            return int(stat.read().split()[0]) / 1e9
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def tcp_game(seed: int) -> TcpGame:
+    """One lockstep greedy-vs-greedy game over TCP, start to game_over."""
+    import re
     import socket
     import subprocess
 
@@ -281,10 +307,14 @@ def tcp_game(seed: int) -> float:
     try:
         connection = Connection("127.0.0.1", port, 30.0)
         status = connection.call("hello", {"role": "controller", "key": "bench", "follow": False})
-        processes += [subprocess.Popen(a, **quiet) for a in agents]  # type: ignore[call-overload]
+        processes += [
+            subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            for a in agents
+        ]
         while status["missing"]:
             time.sleep(0.01)
             status = connection.call("status")
+        before = [on_cpu(p.pid) for p in processes]
         start = time.perf_counter()
         connection.call("start_game")
         while True:
@@ -292,11 +322,14 @@ def tcp_game(seed: int) -> float:
             if message is None or message.get("method") == "game_over":
                 break
         wall = time.perf_counter() - start
+        spent = [on_cpu(p.pid) - cpu for p, cpu in zip(processes, before, strict=True)]
         connection.close()
     finally:
         for process in processes:
             process.wait(timeout=30)
-    return wall
+    said = " ".join(p.stdout.read() for p in processes[1:] if p.stdout is not None)
+    steps = sum(int(n) for n in re.findall(r"(\d+) steps", said))
+    return TcpGame(wall, steps, spent[0], spent[1] + spent[2])
 
 
 def in_process_game(seed: int) -> tuple[float, float]:
@@ -360,13 +393,15 @@ def main() -> int:
         met = met and rate >= GOAL_GAMES_PER_HOUR and not run.failures
     if args.tcp_seeds > 0:
         in_process_game(args.seed)  # warm up: imports, caches
-        local, cpu, tcp, tcp_cpu = [], [], [], []
+        local, cpu, tcp, tcp_cpu, games = [], [], [], [], []
         for seed in range(args.seed, args.seed + args.tcp_seeds):
             wall, seconds = in_process_game(seed)
             local.append(wall)
             cpu.append(seconds)
             children = cpu_children()
-            tcp.append(tcp_game(seed))
+            game = tcp_game(seed)
+            games.append(game)
+            tcp.append(game.wall)
             tcp_cpu.append(cpu_children() - children)
         ratio = statistics.median(tcp) / statistics.median(local)
         print(
@@ -379,6 +414,17 @@ def main() -> int:
             f"(goal <= {GOAL_IN_PROCESS_CPU}); over TCP {statistics.median(tcp_cpu):.3f} CPU s "
             "(refbox + 2 agents, with their start-up)"
         )
+        if all(g.steps and g.refbox_cpu for g in games):
+            per_step = [1e3 * g.refbox_cpu / g.steps for g in games]
+            agent_step = [1e3 * g.agent_cpu / g.steps for g in games]
+            print(
+                f"   per lockstep round (start_game to game_over, "
+                f"{statistics.median(g.steps for g in games):.0f} agent steps per game): "
+                f"refbox {statistics.median(per_step):.3f} ms, agent "
+                f"{statistics.median(agent_step):.3f} ms of CPU per step; "
+                f"game CPU refbox {statistics.median(g.refbox_cpu for g in games):.3f} s, "
+                f"agents {statistics.median(g.agent_cpu for g in games):.3f} s"
+            )
         if statistics.median(local) > 2 * statistics.median(cpu):
             print("   (the in-process wall time is over twice its CPU time: a busy machine)")
         met = met and ratio <= GOAL_TCP_RATIO and statistics.median(cpu) <= GOAL_IN_PROCESS_CPU
