@@ -23,7 +23,7 @@ output.
 from __future__ import annotations
 
 import asyncio
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from sim_ctrl.protocol.wire import LineBuffer, WireError
 
@@ -64,6 +64,9 @@ class Connection(asyncio.BufferedProtocol):
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         assert isinstance(transport, asyncio.Transport)
         self.transport = transport
+        if self.server._closing:
+            transport.abort()  # accepted as the server closed: nobody would serve it
+            return
         self.client = self.server._accepted(self, transport)
 
     def get_buffer(self, sizehint: int) -> memoryview:
@@ -187,5 +190,6 @@ class Connection(asyncio.BufferedProtocol):
             if not waiter.done():
                 waiter.set_result(None)
 
-    def extra(self, name: str) -> Any:
-        return None if self.transport is None else self.transport.get_extra_info(name)
+    def abort(self) -> None:
+        if self.transport is not None:
+            self.transport.abort()

@@ -118,6 +118,8 @@ class RefboxServer(Clock, Hello):
         self._t0 = 0.0
         self.report: dict[str, Any] | None = None
         self._connections: set[Connection] = set()
+        self._closing = False
+        """The game is over: connections accepted now are aborted at once."""
         """Open connections (each one's `lost` is awaited at the end)."""
         self._connection_of: dict[Client, Connection] = {}
         self._started_at: str | None = None
@@ -185,6 +187,7 @@ class RefboxServer(Clock, Hello):
             report = self._finish()
         finally:
             self._stop_round_timer()
+            self._closing = True  # a connection accepted from now on is aborted at once
             server.close()
             for client in list(self.clients):
                 await self._drain(client)
@@ -192,10 +195,15 @@ class RefboxServer(Clock, Hello):
                     client.abort()  # it did not read its last messages in time
                 else:
                     client.close()
+            await asyncio.sleep(0)  # connections accepted last meet `_closing`
             open_connections = [c.lost for c in self._connections if not c.lost.done()]
             if open_connections:
                 # Let each connection see its close (its socket is closed then).
                 await asyncio.wait(open_connections, timeout=2.0)
+            for connection in list(self._connections):
+                connection.abort()  # still open (its client gone): no socket may outlive us
+            if self._connections:
+                await asyncio.sleep(0)
             await server.wait_closed()
         return report
 
