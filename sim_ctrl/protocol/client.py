@@ -10,7 +10,8 @@ the wire: it collects notifications and responses until the referee's
 how long the agent may sleep and what does not wake it meanwhile,
 `Agent.sleep_until` and `Agent.not_news`) — exactly the calls the
 simulator makes in process.
-Imports nothing but the protocol package, so it can ship to teams.
+Imports nothing but the protocol package (and orjson, which its wire format
+uses), so it can ship to teams.
 """
 
 from __future__ import annotations

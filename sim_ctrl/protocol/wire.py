@@ -19,7 +19,6 @@ the stdlib gives (tests/test_wire.py compares the two on random input).
 from __future__ import annotations
 
 import json
-import re
 from typing import Any
 
 import orjson
@@ -81,7 +80,10 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 _VERSION = '{"jsonrpc":"2.0",'
 _VERSION_BYTES = _VERSION.encode()
 _EMPTY = b'{"jsonrpc":"2.0"}\n'
-_LONG_NUMBER = re.compile(rb"[0-9]{19}")
+_DIGITS = bytes(ord("0") if chr(b).isdigit() and b < 128 else b for b in range(256))
+"""Every ASCII digit to "0": a run of digits becomes a run of zeros (`bytes.translate`
+and `in` find one ten times faster than a regular expression)."""
+_LONG_RUN = b"0" * 19
 
 
 def decode(line: bytes) -> dict[str, Any]:
@@ -93,7 +95,8 @@ def decode(line: bytes) -> dict[str, Any]:
     try:
         # orjson reads an integer beyond 64 bits as a float: such lines (and any
         # with a number of 19 digits or more) are the stdlib's to read.
-        message = _stdlib_decode(line) if _LONG_NUMBER.search(line) else orjson.loads(line)
+        long_number = _LONG_RUN in line.translate(_DIGITS)
+        message = _stdlib_decode(line) if long_number else orjson.loads(line)
     except orjson.JSONDecodeError:
         # What orjson refuses the stdlib may read (NaN, Infinity, lone
         # surrogates), or it says how the line is broken: either way the
