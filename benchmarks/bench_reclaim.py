@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -39,32 +38,13 @@ from sim_ctrl.config import (
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job
-from sim_ctrl.lifeline import RUNNER_ENV
-from sim_ctrl.runner.backends.local import NAMESPACE_ENV, WORKDIR_PREFIX
+from sim_ctrl.runner.backends.local import WORKDIR_PREFIX
 from sim_ctrl.store.base import open_store
+from sim_ctrl.testing import runner_game_processes, templates_copy
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
-REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 TIMEOUT = 600.0
 """Wall seconds any phase may take before the benchmark gives up."""
-
-
-def game_processes(runner: int) -> list[int]:
-    """Pids of the processes started by the runner with this pid (by SIM_CTRL_RUNNER)."""
-    owner = f"{RUNNER_ENV}={runner}:".encode()
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            environ = (entry / "environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if any(v.startswith(owner) for v in environ) and any(
-            v.startswith(NAMESPACE_ENV.encode() + b"=") for v in environ
-        ):
-            found.append(int(entry.name))
-    return found
 
 
 def until(predicate, what: str):  # type: ignore[no-untyped-def]
@@ -86,14 +66,7 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory(prefix="bench-reclaim-") as folder:
         root = Path(folder)
-        endless = root / "endless"
-        shutil.copytree(default_templates_dir(), endless)
-        sim = endless / "sim-refbox.yaml.j2"
-        sim.write_text(
-            sim.read_text().replace(
-                REFBOX_COMMAND, 'command: ["rcll-refbox", "--time-mode", "realtime"]'
-            )
-        )
+        endless = templates_copy(root, ["--time-mode", "realtime"], name="endless")
         db = f"sqlite:///{root / 'jobs.sqlite'}"
         store = open_store(db)
         job = create_sim_job(
@@ -121,15 +94,15 @@ def main() -> int:
             )
 
         first = runner(endless, "first")
-        until(lambda: len(game_processes(first.pid)) >= 4, "the first runner's game")
+        until(lambda: len(runner_game_processes(first.pid)) >= 4, "the first runner's game")
         time.sleep(1.0)  # the game is on
-        started = len(game_processes(first.pid))
+        started = len(runner_game_processes(first.pid))
         folders = len(list(root.glob(f"{WORKDIR_PREFIX}*")))
         first.send_signal(signal.SIGKILL)
         killed = time.monotonic()
         first.wait()
         second = runner(default_templates_dir(), "second")
-        until(lambda: not game_processes(first.pid), "the killed runner's game to end")
+        until(lambda: not runner_game_processes(first.pid), "the killed runner's game to end")
         gone = time.monotonic() - killed
 
         def reclaimed() -> bool:

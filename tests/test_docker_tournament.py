@@ -19,7 +19,6 @@ from pathlib import Path
 import pytest
 import typer
 from conftest import DockerEngine
-from game_templates import templates_copy
 from typer.testing import CliRunner
 
 from sim_ctrl.cli.run import run_sim_jobs
@@ -29,6 +28,7 @@ from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
 from sim_ctrl.results.standings import standings
 from sim_ctrl.runner.cleanup import store_digest
 from sim_ctrl.store.base import JobStore, open_store
+from sim_ctrl.testing import templates_copy
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
 WAIT = 120.0

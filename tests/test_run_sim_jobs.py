@@ -27,7 +27,6 @@ from pathlib import Path
 
 import pytest
 import typer
-from game_templates import templates_copy
 from typer.testing import CliRunner
 
 from sim_ctrl.agents import AGENTS
@@ -35,13 +34,13 @@ from sim_ctrl.cli.run import run_sim_jobs
 from sim_ctrl.jobs.model import JobState
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_sim_job, create_tournament
-from sim_ctrl.lifeline import RUNNER_ENV
 from sim_ctrl.results.standings import standings
 from sim_ctrl.runner.backends.local import WORKDIR_PREFIX
 from sim_ctrl.runner.controller import JobOutcome, ProgressUpdate, Result, Shutdown
 from sim_ctrl.runner.progress import ProgressLine, format_duration
 from sim_ctrl.sim.report import validate_report
 from sim_ctrl.store.base import JobStore, open_store
+from sim_ctrl.testing import runner_game_processes, templates_copy
 
 RUN_SIM_JOBS = Path(sys.executable).parent / "run-sim-jobs"
 WAIT = 60.0
@@ -68,21 +67,7 @@ def leftovers(namespace_prefix: str, *runners: subprocess.Popen[str]) -> list[in
     """Pids of processes that `runners` started for games whose namespace starts with
     the prefix (by their SIM_CTRL_NAMESPACE and SIM_CTRL_RUNNER: other test runs on
     the machine play games of the same names)."""
-    pids = []
-    marker = b"SIM_CTRL_NAMESPACE=" + namespace_prefix.encode()
-    owners = tuple(f"{RUNNER_ENV}={runner.pid}:".encode() for runner in runners)
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            environ = (entry / "environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if any(var.startswith(marker) for var in environ) and any(
-            var.startswith(owners) for var in environ
-        ):
-            pids.append(int(entry.name))
-    return pids
+    return runner_game_processes(*(r.pid for r in runners), namespace_prefix=namespace_prefix)
 
 
 def kill_leftovers(namespace_prefix: str, *runners: subprocess.Popen[str]) -> None:

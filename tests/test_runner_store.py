@@ -11,7 +11,6 @@ the summary with the store.
 
 from __future__ import annotations
 
-import shutil
 import threading
 import time
 from collections.abc import Iterator
@@ -29,19 +28,10 @@ from sim_ctrl.runner import controller
 from sim_ctrl.runner.backends.local import LocalBackend
 from sim_ctrl.runner.controller import Result, RunOptions
 from sim_ctrl.store.base import JobStore, open_store
+from sim_ctrl.testing import templates_copy
 
-REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 WAIT = 30.0
 """Wall seconds a game of a test may take."""
-
-
-def templates_with(tmp_path: Path, *refbox_args: str) -> Path:
-    folder = tmp_path / "templates"
-    shutil.copytree(default_templates_dir(), folder)
-    sim = folder / "sim-refbox.yaml.j2"
-    quoted = ", ".join(f'"{arg}"' for arg in ["rcll-refbox", *refbox_args])
-    sim.write_text(sim.read_text().replace(REFBOX_COMMAND, f"command: [{quoted}]"))
-    return folder
 
 
 def remove_store(path: Path) -> None:
@@ -132,7 +122,7 @@ def test_the_summary_is_what_the_store_says_even_when_its_writes_fail(
     fail: str,
     state: JobState,
 ) -> None:
-    templates = templates_with(tmp_path, "--rule", "production_time=60", "--rule", "overtime=0")
+    templates = templates_copy(tmp_path, ["--rule", "production_time=60", "--rule", "overtime=0"])
     store = open_store(db)
     job = create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=2)
     real_open = controller.open_store
@@ -241,7 +231,7 @@ def test_run_sim_jobs_stops_with_an_error_when_its_mongodb_is_dropped_mid_game(
     mongomock = pytest.importorskip("mongomock")
     client = mongomock.MongoClient()
     # A realtime game lasts long enough to drop the database while it runs.
-    templates = templates_with(tmp_path, "--time-mode", "realtime")
+    templates = templates_copy(tmp_path, ["--time-mode", "realtime"])
     store = _mongo(client)
     jobs = [
         create_sim_job(store, TemplateRenderer(templates), "T", "greedy", "idle", seed=seed)

@@ -11,7 +11,6 @@ is shortened with a `--rule` in a copy of the shipped templates.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -27,24 +26,11 @@ from sim_ctrl.jobs.tournament import create_sim_job
 from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import validate_report
 from sim_ctrl.store.base import open_store
-
-REFBOX_COMMAND = 'command: ["rcll-refbox"]'
+from sim_ctrl.testing import templates_copy
 
 app = typer.Typer()
 app.command()(run_sim_jobs)
 cli = CliRunner()
-
-
-def short_games(tmp_path: Path, production_time: int) -> Path:
-    """The shipped templates, with the refbox playing `production_time` seconds."""
-    folder = tmp_path / "templates"
-    shutil.copytree(default_templates_dir(), folder)
-    sim = folder / "sim-refbox.yaml.j2"
-    text = sim.read_text()
-    assert REFBOX_COMMAND in text
-    rule = f'"--rule", "production_time={production_time}"'
-    sim.write_text(text.replace(REFBOX_COMMAND, f'command: ["rcll-refbox", {rule}]'))
-    return folder
 
 
 def test_pddl_plans_for_a_single_robot() -> None:
@@ -60,7 +46,7 @@ def test_pddl_plans_for_a_single_robot() -> None:
 def play_one(tmp_path: Path, cyan: str, magenta: str) -> dict[str, Any]:
     """Create the game with create_sim_job, play it with run-sim-jobs, return its report."""
     db = f"sqlite:///{tmp_path / 'jobs.sqlite'}"
-    templates = short_games(tmp_path, 300)
+    templates = templates_copy(tmp_path, ["--rule", "production_time=300"])
     store = open_store(db)
     try:
         job = create_sim_job(store, TemplateRenderer(templates), "Match", cyan, magenta, seed=5)

@@ -10,11 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 from types import TracebackType
 
-from game_templates import templates_copy
-
 from fake_kube.kubelet import FakeKubelet
 from fake_kube.server import FakeApiServer, FakeCluster
 from sim_ctrl.runner.backends.kubernetes import KubernetesBackend, KubeSettings
+from sim_ctrl.testing import templates_copy
 
 __all__ = [
     "SHORT_GAME",

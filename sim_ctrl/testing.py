@@ -1,0 +1,67 @@
+"""Helpers for sim_ctrl's own tests and benchmarks; no command uses them.
+
+They live in the package (not in tests/) so that a benchmark, run as a plain
+script from benchmarks/, imports them like the tests do, without a path hack:
+
+- `templates_copy` copies the shipped job templates with arguments added to
+  the refbox command (a shorter game, realtime, a bad flag) and, if asked,
+  more greedy teams;
+- `runner_game_processes` lists the processes a run-sim-jobs runner started
+  for its games on the local backend, by the runner (`SIM_CTRL_RUNNER`,
+  sim_ctrl.lifeline) and the game's namespace (`SIM_CTRL_NAMESPACE`) in their
+  environment: other runs on the machine play games of the same names.
+
+Used by tests/test_run_sim_jobs.py, test_docker_tournament.py,
+test_runner_store.py, test_teams.py, tests/fake_kube and
+benchmarks/bench_reclaim.py.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+from sim_ctrl.config import default_templates_dir
+from sim_ctrl.lifeline import RUNNER_ENV
+from sim_ctrl.runner.backends.local import NAMESPACE_ENV
+
+REFBOX_COMMAND = 'command: ["rcll-refbox"]'
+"""The refbox command of the shipped sim template (a copy extends it)."""
+
+
+def templates_copy(
+    folder: Path, refbox_args: list[str], extra_teams: int = 0, *, name: str = "templates"
+) -> Path:
+    """`folder / name`: the shipped templates with `refbox_args` added to the refbox
+    command, and `extra_teams` more greedy teams (greedy2, greedy3, ...)."""
+    copy = folder / name
+    shutil.copytree(default_templates_dir(), copy)
+    sim = copy / "sim-refbox.yaml.j2"
+    text = sim.read_text()
+    if REFBOX_COMMAND not in text:
+        raise AssertionError(f"{sim} no longer has {REFBOX_COMMAND!r}")
+    quoted = ", ".join(f'"{arg}"' for arg in ["rcll-refbox", *refbox_args])
+    sim.write_text(text.replace(REFBOX_COMMAND, f"command: [{quoted}]"))
+    for number in range(2, 2 + extra_teams):
+        shutil.copy(copy / "team-greedy.j2", copy / f"team-greedy{number}.j2")
+    return copy
+
+
+def runner_game_processes(*runners: int, namespace_prefix: str = "") -> list[int]:
+    """Pids of the processes that the runners with these pids started for games whose
+    namespace starts with `namespace_prefix` (any game when it is empty)."""
+    owners = tuple(f"{RUNNER_ENV}={runner}:".encode() for runner in runners)
+    namespace = f"{NAMESPACE_ENV}={namespace_prefix}".encode()
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            environ = (entry / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if any(var.startswith(namespace) for var in environ) and any(
+            var.startswith(owners) for var in environ
+        ):
+            pids.append(int(entry.name))
+    return pids
