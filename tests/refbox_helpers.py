@@ -298,6 +298,17 @@ class LineClient:
         with contextlib.suppress(OSError):
             self.sync()
 
+    @contextlib.contextmanager
+    def running(self) -> Iterator[None]:
+        """Autosync inside the block (the game moves on), not after it: the game then
+        waits at this client's next step (up to step_timeout), so what the test does
+        between two blocks does not race a lockstep game that would run on without it."""
+        self.start_autosync()
+        try:
+            yield
+        finally:
+            self.autosync = False
+
     # ---- receiving -------------------------------------------------------------
     def _read(self) -> None:
         buffer = b""

@@ -75,9 +75,15 @@ def skill_end(client: LineClient, robot: str, skill_id: int) -> dict[str, Any]:
 
 
 def run_skill(client: LineClient, robot: str, skill: str) -> dict[str, Any]:
-    """Execute a skill on an autosyncing client; return its final status."""
-    started = client.result("exec_skill", {"robot": robot, "skill": skill})
-    return skill_end(client, robot, started["id"])
+    """Execute a skill, the game running until it ends; return its final status.
+
+    The request goes in while the game waits at the client's step, so it is
+    applied at that step however long the test thread took to send it."""
+    request_id = client.request("exec_skill", {"robot": robot, "skill": skill})
+    with client.running():
+        started = client.response(request_id)
+        assert "error" not in started, started
+        return skill_end(client, robot, started["result"]["id"])
 
 
 # ---- item 1: one line voids a game --------------------------------------------------
@@ -153,14 +159,17 @@ OFF_LIMITS = [
 
 
 def test_the_other_teams_machines_are_off_limits_and_refusals_reveal_nothing() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=5.0) as box:
-        cyan = box.client(CYAN, autosync=True)
+    # The game runs only while a skill does (run_skill): between two, it waits for
+    # cyan, so a stalled test thread cannot see it end before the last skill.
+    with running_refbox(rules=SHORT_GAME, step_timeout=WAIT) as box:
+        cyan = box.client(CYAN)
         box.agent("greedy", MAGENTA)
         cyan.next_step()
         assert run_skill(cyan, "C-R1", DRIVE_IN)["status"] == "FINAL"
         refusals = [run_skill(cyan, "C-R1", skill) for skill, _ in OFF_LIMITS]
         # Its own machines still work: a base from its own base station side.
         own = run_skill(cyan, "C-R1", 'ppgoto{place="C-BS-O"}')
+        cyan.start_autosync()
         report = finish(box)
     assert own["status"] == "FINAL"
     for (skill, _), refusal in zip(OFF_LIMITS, refusals, strict=True):

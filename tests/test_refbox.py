@@ -437,12 +437,15 @@ def test_garbage_bytes_do_not_stop_the_game() -> None:
 
 
 def test_a_one_mib_line_is_refused_and_the_lines_after_it_work() -> None:
-    with running_refbox(rules=SHORT_GAME) as box:
-        cyan = box.client(CYAN, autosync=True)
+    # The game waits at cyan's step meanwhile (as in the garbage test).
+    with running_refbox(rules=SHORT_GAME, step_timeout=WAIT) as box:
+        cyan = box.client(CYAN)
         box.client(MAGENTA, autosync=True)
+        cyan.next_step()
         huge = {"method": "search_path", "params": {"from": "x" * (1 << 20), "to": "C-DS-I"}}
         cyan.send_raw(json.dumps(huge).encode() + b"\n")
         assert cyan.result("search_path", {"from": "C-BS-I", "to": "C-DS-I"})["path"]
+        cyan.start_autosync()
         report = finish(box)
     (refusal,) = cyan.errors()
     assert refusal["code"] == msg.INVALID_REQUEST
