@@ -11,7 +11,7 @@ script from benchmarks/, imports them like the tests do, without a path hack:
   sim_ctrl.lifeline) and the game's namespace (`SIM_CTRL_NAMESPACE`) in their
   environment: other runs on the machine play games of the same names.
 
-Used by tests/test_run_sim_jobs.py, test_docker_tournament.py,
+Used by tests/test_run_sim_jobs.py, test_local_fork.py, test_docker_tournament.py,
 test_runner_store.py, test_teams.py, tests/fake_kube and
 benchmarks/bench_reclaim.py.
 """

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from game_templates import templates_copy
 
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_tournament
@@ -35,6 +34,7 @@ from sim_ctrl.runner.backends.base import GameContext
 from sim_ctrl.runner.backends.local import NAMESPACE_ENV, LocalBackend, LocalHandle
 from sim_ctrl.runner.controller import RunOptions, run_sim_jobs
 from sim_ctrl.store.base import open_store
+from sim_ctrl.testing import templates_copy
 
 WAIT = 30.0
 """Wall seconds any wait of a test may take."""
