@@ -17,6 +17,7 @@ import textwrap
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -475,6 +476,32 @@ def test_a_missing_image_is_a_permanent_error_naming_it(backend: DockerBackend) 
         PermanentError, match=r"sim-ctrl/agent:no-such-build .*scripts/build-images"
     ):
         tagless.launch(served_game("A"), context(ns("sim-missing-2")))
+
+
+def test_an_engine_older_than_20_10_is_refused_saying_so() -> None:
+    # An engine of API 1.40 (before Docker 20.10) does not know the networks'
+    # inhibit_ipv4 option, on which isolation rests: refused, saying what to do.
+    class OldEngine(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            body = json.dumps({"ApiVersion": "1.40", "Version": "19.03.15"}).encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: Any) -> None:
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), OldEngine)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        old = DockerBackend(f"tcp://127.0.0.1:{server.server_port}")
+        with pytest.raises(TemporaryError, match=r"speaks API 1\.40; .* needs 1\.41 \(Docker"):
+            old.cleanup(STORE_X, lambda job, claim: False)
+    finally:
+        server.shutdown()
+        server.server_close()
 
 
 def test_cleanup_removes_only_dead_claims_of_its_store(
