@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from processes import alive
 
 from sim_ctrl.errors import PermanentError
 from sim_ctrl.runner.backends.base import GameContext
@@ -112,15 +113,6 @@ def backend(tmp_path: Path) -> Iterator[LocalBackend]:
     yield local
     for handle in handles:
         local.teardown(handle)
-
-
-def alive(pid: int) -> bool:
-    """A process that exists and is not a zombie."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state not in ("Z", "X")
 
 
 # ---- planning -----------------------------------------------------------------------

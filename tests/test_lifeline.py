@@ -14,31 +14,16 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
+from processes import alive
+from refbox_helpers import wait_until
 
 from sim_ctrl import lifeline
 
 WAIT = 30.0
 """Wall seconds any wait of a test may take."""
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
-    except (FileNotFoundError, IndexError):
-        return False
-    return state not in ("Z", "X")
-
-
-def wait_until(predicate, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + WAIT
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 RUNNER = textwrap.dedent(
@@ -96,7 +81,7 @@ def test_the_parent_death_signal_ends_a_child_when_its_runner_is_killed() -> Non
         assert alive(child)
         runner.kill()
         runner.wait(timeout=WAIT)
-        wait_until(lambda: not alive(child), "the child to end with its runner")
+        wait_until(lambda: not alive(child), WAIT, "the child to end with its runner")
     finally:
         kill(child)
         runner.kill()
@@ -113,8 +98,8 @@ def test_the_watchdog_ends_a_process_and_its_forks_when_the_runner_is_gone() -> 
         assert alive(child) and alive(fork)
         runner.kill()
         runner.wait(timeout=WAIT)
-        wait_until(lambda: not alive(child), "the watched process to exit")
-        wait_until(lambda: not alive(fork), "the watched process's fork to end")  # type: ignore[arg-type]
+        wait_until(lambda: not alive(child), WAIT, "the watched process to exit")
+        wait_until(lambda: not alive(fork), WAIT, "the watched process's fork to end")  # type: ignore[arg-type]
     finally:
         kill(child)
         if fork is not None:

@@ -19,12 +19,13 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from processes import alive
+from refbox_helpers import wait_until
 
 from sim_ctrl.jobs.render import TemplateRenderer
 from sim_ctrl.jobs.tournament import create_tournament
@@ -102,22 +103,6 @@ def pod(name: str, command: list[str], *args: str, **env: str) -> dict[str, Any]
             ],
         },
     }
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
-    except (FileNotFoundError, IndexError):
-        return False
-    return state not in ("Z", "X")
-
-
-def wait_until(predicate, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + WAIT
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
 
 
 @pytest.fixture
@@ -304,14 +289,14 @@ def test_teardown_kills_a_forked_process_group_that_ignores_sigterm(tmp_path: Pa
     handle = backend.launch([pod("p", [probe(tmp_path, "stubborn", STUBBORN)])], CONTEXT)
     try:
         assert forked(handle) == [True]
-        wait_until(lambda: backend.logs(handle, "p", "main").strip(), "the grandchild's pid")
+        wait_until(lambda: backend.logs(handle, "p", "main").strip(), WAIT, "the grandchild's pid")
         grandchild = int(backend.logs(handle, "p", "main").split()[0])
         leader = handle.processes[0].popen.pid
         assert alive(leader) and alive(grandchild)
         assert backend.wait(handle, [], timeout=0.2).containers[0].state == "running"
     finally:
         backend.teardown(handle)
-    wait_until(lambda: not alive(leader) and not alive(grandchild), "the forked group to end")
+    wait_until(lambda: not alive(leader) and not alive(grandchild), WAIT, "the forked group to end")
     assert handle.processes[0].popen.returncode == -signal.SIGKILL
     assert not handle.workdir.exists()
 
@@ -343,14 +328,14 @@ def test_a_killed_runner_leaves_no_forked_process_and_no_fork_server(tmp_path: P
         assert runner.stdout is not None
         started = json.loads(runner.stdout.readline())
         server, (child,) = started["server"], started["children"]
-        wait_until(lambda: alive(child), "the child")
+        wait_until(lambda: alive(child), WAIT, "the child")
         status = Path(f"/proc/{child}/status").read_text()
         assert f"PPid:\t{server}\n" in status  # forked by the fork server
         environ = Path(f"/proc/{child}/environ").read_bytes().split(b"\0")
         assert f"{RUNNER_ENV}={runner.pid}:".encode() in b"\0".join(environ)
         runner.kill()
         runner.wait(timeout=WAIT)
-        wait_until(lambda: not alive(server) and not alive(child), "the game and fork server")
+        wait_until(lambda: not alive(server) and not alive(child), WAIT, "the game and fork server")
     finally:
         runner.kill()
         runner.wait(timeout=WAIT)
