@@ -364,9 +364,12 @@ class Game:
 
     @staticmethod
     def _ask(inbox: Inbox, agent: Agent) -> None:
-        """Note the agent's sleep after its step, checked as `sync` checks it."""
+        """Note the agent's sleep after its step, checked as `sync` checks it
+        (the kinds only when they changed: agents give the same ones every step)."""
         kinds = agent.not_news()
-        inbox.ask(float(agent.sleep_until()), parse_not_news(list(kinds)) if kinds else ())
+        if kinds != inbox.not_news:
+            kinds = parse_not_news(list(kinds)) if kinds else frozenset()
+        inbox.ask(float(agent.sleep_until()), kinds)
 
     def handle_requests(self, team: Team, requests: Any) -> None:
         """Apply an in-process agent's requests; answers go to the team's outbox."""
