@@ -322,15 +322,10 @@ class Clock:
         step = b""
         for team in game.teams:
             clients = [c for c in self.clients if c.team is team and not c.closed]
-            if (
-                clients
-                and game.only_tick(team)
-                and all(c.inbox.asleep(now) and not c.answers for c in clients)
+            if not any(c.answers for c in clients) and game.sleep_through_tick(
+                team, [c.inbox for c in clients]
             ):
-                game.skip_tick(team)  # the tick alone, and all of them sleep
-                for client in clients:
-                    client.inbox.owed = True
-                continue
+                continue  # the tick alone, and all of them sleep
             messages = game.collect_messages(team)
             if not messages and not any(c.answers for c in clients):
                 continue

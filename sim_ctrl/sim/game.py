@@ -296,19 +296,23 @@ class Game:
         ]
         return infos + queued
 
-    def only_tick(self, team: Team) -> bool:
+    def sleep_through_tick(self, team: Team, inboxes: list[Inbox]) -> bool:
         """Whether all `team` has to hear is the periodic game_state (in
-        production): a team whose listeners all sleep skips it (`skip_tick`)."""
-        return (
-            self.phase is GamePhase.PRODUCTION
+        production) and all its listeners (`inboxes`, at least one) sleep: then
+        the game_state is dropped and each listener owes itself the current one
+        (`Inbox.owed`). Used by `step_agents` and the refbox's lockstep rounds."""
+        if not (
+            inboxes
+            and self.phase is GamePhase.PRODUCTION
             and not self._outbox[team]
             and self._dirty[team] == {msg.GAME_STATE}
-        )
-
-    def skip_tick(self, team: Team) -> None:
-        """Drop the team's pending game_state: its listeners owe themselves the
-        current one (`Inbox.owed`)."""
+            and all(inbox.asleep(self.now) for inbox in inboxes)
+        ):
+            return False
         self._dirty[team].discard(msg.GAME_STATE)
+        for inbox in inboxes:
+            inbox.owed = True
+        return True
 
     def game_state(self, team: Team) -> dict[str, Any]:
         """The current game_state notification for `team`."""
@@ -342,9 +346,7 @@ class Game:
                     self.collect_messages(team)  # nobody listens
                     continue
                 inbox = self.inboxes[team]
-                if self.only_tick(team) and inbox.asleep(self.now):
-                    self.skip_tick(team)
-                    inbox.owed = True
+                if self.sleep_through_tick(team, [inbox]):
                     continue
                 messages = self.deliver(team, inbox, self.collect_messages(team))
                 if messages is None:
