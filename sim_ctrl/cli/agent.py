@@ -9,15 +9,14 @@ refused (wrong team, colour or key).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.cli.base import (
+    console_script,
     documented,
     echo,
-    run_script,
     say,
-    script_app,
     typer,
     waiting_notice,
 )
@@ -182,17 +181,4 @@ def _team_and_color(
     return team, color.upper()
 
 
-def __getattr__(name: str) -> Any:
-    """`agent_app`, the console script's typer app, made on first use."""
-    if name == "agent_app":
-        return script_app(agent, "rcll-agent")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return [*globals(), "agent_app"]
-
-
-def main() -> None:
-    """Console script `rcll-agent`."""
-    run_script(agent, "rcll-agent")
+main, __getattr__, __dir__ = console_script(__name__, agent, "rcll-agent", "agent_app")

@@ -223,3 +223,30 @@ def run_script(function: Callable[..., Any], name: str, level: int = logging.WAR
     logging.basicConfig(level=level, format=f"{name} %(levelname)s: %(message)s")
     if not run_plain(function, sys.argv[1:]):
         script_app(function, name)(prog_name=name)
+
+
+def console_script(
+    module: str, function: Callable[..., Any], name: str, app: str, level: int = logging.WARNING
+) -> tuple[Callable[[], None], Callable[[str], Any], Callable[[], list[str]]]:
+    """`main`, `__getattr__` and `__dir__` for the module `module` of a game's console
+    script `name` (rcll-refbox, run-game, rcll-agent) whose one command is `function`.
+
+    `main` runs the script (`run_script`); the module attribute `app`, the script's
+    typer app (tests/test_cli_help finds it through `dir()`), is made on first use,
+    so importing the module, as every game process does, imports no typer.
+    """
+
+    def main() -> None:
+        run_script(function, name, level)
+
+    def module_getattr(attribute: str) -> Any:
+        if attribute == app:
+            return script_app(function, name)
+        raise AttributeError(f"module {module!r} has no attribute {attribute!r}")
+
+    def module_dir() -> list[str]:
+        return [*vars(sys.modules[module]), app]
+
+    main.__doc__ = f"Console script `{name}`."
+    module_getattr.__doc__ = f"`{app}`, the console script's typer app, made on first use."
+    return main, module_getattr, module_dir

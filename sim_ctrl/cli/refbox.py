@@ -21,11 +21,10 @@ from typing import Annotated, Any
 from sim_ctrl.cli.base import (
     RULE_OPTION,
     check_output_file,
+    console_script,
     documented,
     echo,
     parse_rules,
-    run_script,
-    script_app,
     typer,
     write_report_file,
     yaml_error_line,
@@ -290,17 +289,6 @@ def _tell_control_key(key: str, path: str) -> None:
     echo(f"rcll-refbox: controller key written to {path}", err=True)
 
 
-def __getattr__(name: str) -> Any:
-    """`refbox_app`, the console script's typer app, made on first use."""
-    if name == "refbox_app":
-        return script_app(refbox, "rcll-refbox")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return [*globals(), "refbox_app"]
-
-
-def main() -> None:
-    """Console script `rcll-refbox`."""
-    run_script(refbox, "rcll-refbox", logging.INFO)
+main, __getattr__, __dir__ = console_script(
+    __name__, refbox, "rcll-refbox", "refbox_app", logging.INFO
+)

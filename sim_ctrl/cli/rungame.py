@@ -20,7 +20,7 @@ import sys
 import time
 from typing import Annotated, Any
 
-from sim_ctrl.cli.base import documented, echo, run_script, script_app, typer
+from sim_ctrl.cli.base import console_script, documented, echo, typer
 from sim_ctrl.lifeline import watch_runner
 from sim_ctrl.protocol.client import Connection, ProtocolError
 from sim_ctrl.refbox.settings import DEFAULT_PORT
@@ -108,17 +108,4 @@ def run_game(
         connection.close()
 
 
-def __getattr__(name: str) -> Any:
-    """`run_game_app`, the console script's typer app, made on first use."""
-    if name == "run_game_app":
-        return script_app(run_game, "run-game")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return [*globals(), "run_game_app"]
-
-
-def main() -> None:
-    """Console script `run-game`."""
-    run_script(run_game, "run-game")
+main, __getattr__, __dir__ = console_script(__name__, run_game, "run-game", "run_game_app")
