@@ -11,8 +11,10 @@ steps (`Agent.step` calls) per 900 s game:
 - `now`: as the agents play, also sleeping through what they already know
   (`Agent.not_news`: answers to their own requests, skill starts, robot_info).
 
-With `--kinds`, the rounds of the `now` games by the kinds of messages they
-bring (the next candidates to cut), and whether the agent sent anything.
+With `--kinds`, the rounds of the `now` games by what woke the agent (`clock`:
+its sleep_until had passed; `awake`: it asked for every round; else the kinds
+of news in the batch) and what the step did (`sent` requests; `actions`: no
+request, but a robot's task moved on; `nothing`): the next candidates to cut.
 Deterministic: only the seconds depend on the machine.
 """
 
@@ -27,6 +29,7 @@ from typing import Any
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol.agent import Agent
+from sim_ctrl.protocol.sleep import is_news
 from sim_ctrl.sim.game import Game, TeamSetup
 
 PAIRINGS = [("greedy", "greedy"), ("pddl", "idle"), ("greedy", "pddl"), ("clips", "clips")]
@@ -37,32 +40,47 @@ class Mode(Agent):
 
     def __init__(self, inner: Agent, mode: str, kinds: Counter[str] | None = None):
         self.inner, self.mode, self.name, self.kinds = inner, mode, inner.name, kinds
-        self.asked: dict[Any, str] = {}
+        self.until, self.kinds_asked = 0.0, frozenset[str]()
 
     def setup(self, hello: dict[str, Any]) -> None:
         self.inner.setup(hello)
 
     def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if self.kinds is None:
+            return self.inner.step(now, messages)
+        before = self._actions()
         out = self.inner.step(now, messages)
-        if self.kinds is not None:
-            seen = set()
-            for message in messages:
-                method = message.get("method")
-                if method is None:
-                    method = "answer:" + self.asked.get(message.get("id"), "?")
-                    method += ":error" if "error" in message else ""
-                elif method == "skill_status":
-                    method += ":" + str(message["params"]["status"])
-                seen.add(method)
-            self.kinds[f"{'sent' if out else 'silent'}  {' '.join(sorted(seen))}"] += 1
-            self.asked.update({r["id"]: r["method"] for r in out if "id" in r})
+        if now >= self.until:
+            cause = "clock" if self.until > 0.0 else "awake"
+        else:  # held messages were not news: what woke it is in this round
+            cause = " ".join(sorted({kind(m) for m in messages if is_news(m, self.kinds_asked)}))
+        effect = "sent" if out else "actions" if self._actions() != before else "nothing"
+        self.kinds[f"{effect:<8} {cause}"] += 1
         return out
 
+    def _actions(self) -> dict[str, tuple[int, int]]:
+        """Each robot's task and action (a TaskAgent's), by identity."""
+        tasks = getattr(self.inner, "_tasks", {})
+        return {robot: (id(run.task), id(run.action)) for robot, run in tasks.items()}
+
     def sleep_until(self) -> float:
-        return 0.0 if self.mode == "awake" else self.inner.sleep_until()
+        self.until = 0.0 if self.mode == "awake" else self.inner.sleep_until()
+        return self.until
 
     def not_news(self) -> Any:
-        return self.inner.not_news() if self.mode == "now" else ()
+        kinds = self.inner.not_news() if self.mode == "now" else ()
+        self.kinds_asked = frozenset(kinds)
+        return kinds
+
+
+def kind(message: dict[str, Any]) -> str:
+    """A message's kind for `--kinds`: its method, an answer or error, a skill's status."""
+    method = message.get("method")
+    if method is None:
+        return "error" if "error" in message else "answer"
+    if method == "skill_status":
+        return f"skill:{message['params']['status']}"
+    return str(method)
 
 
 def play(
@@ -84,10 +102,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="seeds per pairing")
     parser.add_argument("--seed", type=int, default=1, help="first seed")
-    parser.add_argument("--kinds", action="store_true", help="rounds by message kinds")
+    parser.add_argument("--kinds", action="store_true", help="rounds by what woke the agent")
     args = parser.parse_args()
     modes = ("awake", "ticks", "now")
     kinds: dict[str, Counter[str]] = {}
+    games: Counter[str] = Counter()
     print(f"steps per team per 900 s game, median of {args.seeds} seeds, in process")
     print(f"   {'cyan vs magenta':<18}" + "".join(f"{m:>16}" for m in modes))
     same = True
@@ -102,6 +121,7 @@ def main() -> int:
                 )
                 calls[mode].append(counted)
                 events.append(log)
+            games.update((cyan, magenta))
             same = same and all(e == events[0] for e in events)
         cells = []
         for mode in modes:
@@ -113,8 +133,9 @@ def main() -> int:
     print(f"games the same event for event in all three ways: {'yes' if same else 'NO'}")
     for name, counter in kinds.items():
         total = counter.total()
-        print(f"\n{name}: rounds of the `now` games by kinds ({total} in all)")
-        for key, count in counter.most_common(12):
+        print(f"\n{name}: rounds of the `now` games, what they did and what woke them")
+        print(f"   ({total} in all, {total / max(games[name], 1):.0f} per team-game)")
+        for key, count in counter.most_common(16):
             print(f"   {count:6d}  {key}")
     return 0 if same else 1
 

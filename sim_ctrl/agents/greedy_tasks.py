@@ -133,6 +133,13 @@ class GreedyTasks(TaskAgent):
         timing = self.books.timing
         return self.now >= job.order.delivery_period_begin - timing.ds_min
 
+    def _put_from(self, job: Job, step: Step) -> float:
+        """When `_can_put` may turn true on the clock alone (`WaitUntil.wakes`): the
+        delivery window; supplies and states change only with news (math.inf)."""
+        if step.kind != "deliver":
+            return math.inf
+        return job.order.delivery_period_begin - self.books.timing.ds_min
+
     # ---- tasks ------------------------------------------------------------------------
     def _goto(self, robot: str, place: str) -> Skill:
         return Skill(robot, f'ppgoto{{place="{place}"}}')
@@ -243,7 +250,10 @@ class GreedyTasks(TaskAgent):
             if not self._can_put(job, step):
                 yield self._goto(robot, books.paths.aside(f"{machine}-I"))
                 yield WaitUntil(
-                    lambda w: self._can_put(job, step), timeout=WAIT_FOR_MACHINE, what=machine
+                    lambda w: self._can_put(job, step),
+                    timeout=WAIT_FOR_MACHINE,
+                    what=machine,
+                    wakes=self._put_from(job, step),
                 )
             yield self._goto(robot, f"{machine}-I")
             yield Prepare(machine, dict(step.params), timeout=60.0)
