@@ -282,13 +282,16 @@ def on_cpu(pid: int) -> float:
         return 0.0
 
 
-def tcp_game(seed: int) -> TcpGame:
-    """One lockstep greedy-vs-greedy game over TCP, start to game_over."""
+def tcp_game(seed: int, placed: bool) -> TcpGame:
+    """One lockstep greedy-vs-greedy game over TCP, start to game_over; `placed`: its
+    processes on one CPU as the local backend places a lockstep game
+    (`sim_ctrl.runner.placement`), else where the OS puts them."""
     import re
     import socket
     import subprocess
 
     from sim_ctrl.protocol.client import Connection
+    from sim_ctrl.runner import placement
 
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -302,13 +305,18 @@ def tcp_game(seed: int) -> TcpGame:
         [*agent, "--team", team, "--color", color, "--key", key]
         for team, color, key in (("A", "CYAN", "ka"), ("B", "MAGENTA", "kb"))
     ]
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    mode = "auto" if placed else "off"
+    cpus = placement.place_game(mode, [(argv, {}) for argv in (refbox, *agents)])
+    pin = placement.affinity_hook(cpus)
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "preexec_fn": pin}
     processes = [subprocess.Popen(refbox, **quiet)]  # type: ignore[call-overload]
     try:
         connection = Connection("127.0.0.1", port, 30.0)
         status = connection.call("hello", {"role": "controller", "key": "bench", "follow": False})
         processes += [
-            subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+            subprocess.Popen(
+                a, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, preexec_fn=pin
+            )
             for a in agents
         ]
         while status["missing"]:
@@ -327,6 +335,7 @@ def tcp_game(seed: int) -> TcpGame:
     finally:
         for process in processes:
             process.wait(timeout=30)
+        placement.placer().release(cpus)
     said = " ".join(p.stdout.read() for p in processes[1:] if p.stdout is not None)
     steps = sum(int(n) for n in re.findall(r"(\d+) steps", said))
     return TcpGame(wall, steps, spent[0], spent[1] + spent[2])
@@ -392,39 +401,50 @@ def main() -> int:
         print(f"   CPU per game {total:.3f} s; {3600 / total:.0f} games per CPU hour")
         met = met and rate >= GOAL_GAMES_PER_HOUR and not run.failures
     if args.tcp_seeds > 0:
+        from sim_ctrl.runner.placement import placer
+
         in_process_game(args.seed)  # warm up: imports, caches
-        local, cpu, tcp, tcp_cpu, games = [], [], [], [], []
-        for seed in range(args.seed, args.seed + args.tcp_seeds):
+        local, cpu = [], []
+        tcp: dict[bool, list[TcpGame]] = {True: [], False: []}
+        tcp_cpu: dict[bool, list[float]] = {True: [], False: []}
+        for number, seed in enumerate(range(args.seed, args.seed + args.tcp_seeds)):
             wall, seconds = in_process_game(seed)
             local.append(wall)
             cpu.append(seconds)
-            children = cpu_children()
-            game = tcp_game(seed)
-            games.append(game)
-            tcp.append(game.wall)
-            tcp_cpu.append(cpu_children() - children)
-        ratio = statistics.median(tcp) / statistics.median(local)
+            for placed in (True, False) if number % 2 == 0 else (False, True):
+                children = cpu_children()
+                tcp[placed].append(tcp_game(seed, placed))
+                tcp_cpu[placed].append(cpu_children() - children)
+        walls = {placed: statistics.median(g.wall for g in tcp[placed]) for placed in tcp}
+        ratio = walls[True] / statistics.median(local)
         print(
             f"\n3. greedy vs greedy, {args.tcp_seeds} seeds: lockstep over TCP "
-            f"{statistics.median(tcp):.3f} s, in process {statistics.median(local):.3f} s "
-            f"(medians of the game's wall time): ratio {ratio:.2f} (goal <= {GOAL_TCP_RATIO})"
+            f"{walls[True]:.3f} s placed on one CPU as run-sim-jobs places it, "
+            f"{walls[False]:.3f} s unplaced; in process {statistics.median(local):.3f} s "
+            f"(medians of the game's wall time): ratio {ratio:.2f} placed, "
+            f"{walls[False] / statistics.median(local):.2f} unplaced (goal <= {GOAL_TCP_RATIO})"
         )
+        if len(placer().cpus) < 2:
+            print("   (this process may use one CPU only: placed and unplaced are the same)")
         print(
             f"   in process: {statistics.median(cpu):.3f} CPU s per game "
-            f"(goal <= {GOAL_IN_PROCESS_CPU}); over TCP {statistics.median(tcp_cpu):.3f} CPU s "
+            f"(goal <= {GOAL_IN_PROCESS_CPU}); over TCP {statistics.median(tcp_cpu[True]):.3f} "
+            f"CPU s placed, {statistics.median(tcp_cpu[False]):.3f} unplaced "
             "(refbox + 2 agents, with their start-up)"
         )
-        if all(g.steps and g.refbox_cpu for g in games):
-            per_step = [1e3 * g.refbox_cpu / g.steps for g in games]
-            agent_step = [1e3 * g.agent_cpu / g.steps for g in games]
-            print(
-                f"   per lockstep round (start_game to game_over, "
-                f"{statistics.median(g.steps for g in games):.0f} agent steps per game): "
-                f"refbox {statistics.median(per_step):.3f} ms, agent "
-                f"{statistics.median(agent_step):.3f} ms of CPU per step; "
-                f"game CPU refbox {statistics.median(g.refbox_cpu for g in games):.3f} s, "
-                f"agents {statistics.median(g.agent_cpu for g in games):.3f} s"
-            )
+        for placed, games in tcp.items():
+            if all(g.steps and g.refbox_cpu for g in games):
+                per_step = [1e3 * g.refbox_cpu / g.steps for g in games]
+                agent_step = [1e3 * g.agent_cpu / g.steps for g in games]
+                print(
+                    f"   per lockstep round, {'placed' if placed else 'unplaced'} "
+                    f"(start_game to game_over, "
+                    f"{statistics.median(g.steps for g in games):.0f} agent steps per game): "
+                    f"refbox {statistics.median(per_step):.3f} ms, agent "
+                    f"{statistics.median(agent_step):.3f} ms of CPU per step; "
+                    f"game CPU refbox {statistics.median(g.refbox_cpu for g in games):.3f} s, "
+                    f"agents {statistics.median(g.agent_cpu for g in games):.3f} s"
+                )
         if statistics.median(local) > 2 * statistics.median(cpu):
             print("   (the in-process wall time is over twice its CPU time: a busy machine)")
         met = met and ratio <= GOAL_TCP_RATIO and statistics.median(cpu) <= GOAL_IN_PROCESS_CPU

@@ -51,6 +51,16 @@ FORK_SERVER = True
 rcll-agent) as forks of a pre-imported fork server (`sim_ctrl.zygote`), which
 saves the 50–110 ms of CPU each spends importing when exec'd; a team's own
 command is exec'd either way. `SIM_CTRL_FORK_SERVER=0` exec's everything (debugging)."""
+ENV_CPU_PLACEMENT = "SIM_CTRL_CPU_PLACEMENT"
+CPU_PLACEMENT_MODES = ("auto", "off")
+CPU_PLACEMENT = "auto"
+"""Local and Docker backends (`sim_ctrl.runner.placement`): auto puts all processes
+of a lockstep game on one CPU of the runner's allowed set, the runner's concurrent
+games spread over its CPUs least-used first. A lockstep game is a chain of round
+trips that never uses two CPUs at once; on different CPUs each message wakes an
+idle one (~40 µs each way on this 2-core VM: a round trip 77-92 µs against 7 µs on
+one CPU). Realtime games are never placed (two teams on one CPU would compete for
+it). off: leave affinity to the OS (two runners on one machine, see docs/local.md)."""
 FORK_SERVER_START_TIMEOUT_SECONDS = 60.0
 """Wall seconds the fork server may take to import the game modules and say it is
 ready (about 0.3 s of CPU; generous for a loaded machine); then processes are exec'd."""

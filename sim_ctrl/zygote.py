@@ -18,7 +18,8 @@ also says which commands are forked: `script_module`) as
 line room in the memory the kernel shows as `/proc/<pid>/cmdline`; the
 environment carries a padding variable for `environ`. It speaks JSON
 messages over a SOCK_SEQPACKET socket (one message per packet; the log file
-as SCM_RIGHTS): runner to server `spawn` {id, argv, env, cwd} and `reap`
+as SCM_RIGHTS): runner to server `spawn` {id, argv, env, cwd, cpus (optional: the child's
+CPU affinity, `sim_ctrl.runner.placement`)} and `reap`
 {pid}; server to runner `ready` {pid}, `spawned` {id, pid}, `refused` {id,
 reason}, `exited` {pid, code} and `reaped` {pid, user, sys}. A child stays a
 zombie until the runner asks to reap it, as the backend keeps its own
@@ -341,6 +342,9 @@ class _Server:
         """Turn this fresh fork into the process exec would have started; close
         `started` when done."""
         os.setsid()
+        if request.get("cpus"):  # first: whatever the child starts inherits the affinity
+            with contextlib.suppress(OSError):  # a CPU no longer allowed: leave it as it is
+                os.sched_setaffinity(0, request["cpus"])
         if self.prctl is not None:
             self.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         if os.getppid() != self.pid:  # the server died before the signal was armed

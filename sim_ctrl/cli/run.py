@@ -36,6 +36,8 @@ from sim_ctrl.cli.options import (
     resolve_templates,
 )
 from sim_ctrl.config import (
+    CPU_PLACEMENT,
+    ENV_CPU_PLACEMENT,
     ENV_IMAGE_PULL_SECRETS,
     ENV_IMAGE_TAG,
     ENV_KUBE_CONTEXT,
@@ -77,8 +79,9 @@ def make_backend_factory(
     kube_context: str | None = None,
     image_pull_secrets: tuple[str, ...] = (),
     unschedulable_seconds: float = KUBE_UNSCHEDULABLE_SECONDS,
+    cpu_placement: str | None = None,
 ) -> BackendFactory:
-    """A factory of the named backend.
+    """A factory of the named backend (`cpu_placement`: the local and docker backends').
 
     Raises:
         typer.BadParameter: an unknown backend, or one that is not available yet.
@@ -87,7 +90,7 @@ def make_backend_factory(
         from sim_ctrl.runner.backends.local import LocalBackend
 
         def local() -> Backend:
-            return LocalBackend(logs_dir)
+            return LocalBackend(logs_dir, cpu_placement=cpu_placement)
 
         return local
     if name == "kubernetes":
@@ -108,7 +111,11 @@ def make_backend_factory(
         from sim_ctrl.runner.backends.docker import DockerBackend
 
         def in_docker() -> Backend:
-            return DockerBackend(logs_dir=logs_dir, image_tag=os.environ.get(ENV_IMAGE_TAG))
+            return DockerBackend(
+                logs_dir=logs_dir,
+                image_tag=os.environ.get(ENV_IMAGE_TAG),
+                cpu_placement=cpu_placement,
+            )
 
         return in_docker
     raise typer.BadParameter(
@@ -237,6 +244,18 @@ def run_sim_jobs(
             "before the try fails (and the job is retried).",
         ),
     ] = KUBE_UNSCHEDULABLE_SECONDS,
+    cpu_placement: Annotated[
+        str,
+        typer.Option(
+            envvar=ENV_CPU_PLACEMENT,
+            metavar="[auto|off]",
+            help="auto: run all processes of a lockstep game on one CPU (the fastest: "
+            "its rounds run in turns, and a message to another CPU wakes it up), this "
+            "run's games spread over the CPUs it may use; realtime games are not placed. "
+            "off: leave it to the OS, e.g. when two runners share a machine (or give each "
+            "its own CPUs with taskset). Local and docker backends.",
+        ),
+    ] = CPU_PLACEMENT,
     progress: Annotated[bool, typer.Option(help="Show the progress line on stderr.")] = True,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug output.")] = False,
     output: FormatOption = OutputFormat.TABLE,
@@ -249,12 +268,19 @@ def run_sim_jobs(
     logs_dir = (logs_basedir or default_logs_dir()) if retain_logs else None
     if logs_basedir is not None and not retain_logs:
         typer.echo("run-sim-jobs: --logs-basedir has no effect without --retain-logs", err=True)
+    from sim_ctrl.runner.placement import placement_mode
+
+    try:
+        cpu_placement = placement_mode(cpu_placement)
+    except ValueError as error:
+        raise typer.BadParameter(str(error), param_hint="--cpu-placement") from error
     factory = make_backend_factory(
         backend,
         logs_dir,
         kube_context=kube_context,
         image_pull_secrets=tuple(image_pull_secret or ()),
         unschedulable_seconds=unschedulable_seconds,
+        cpu_placement=cpu_placement,
     )
     try:
         options = RunOptions(

@@ -80,6 +80,7 @@ import requests.exceptions
 
 from sim_ctrl.config import DOCKER_API_TIMEOUT_SECONDS, TEARDOWN_TIMEOUT_SECONDS
 from sim_ctrl.errors import PermanentError, TemporaryError
+from sim_ctrl.runner import placement
 from sim_ctrl.runner.backends import pods
 from sim_ctrl.runner.backends.base import (
     Backend,
@@ -150,6 +151,8 @@ class DockerHandle(Handle):
     containers: list[_Container] = field(default_factory=list)
     files_dir: Path | None = None
     torn_down: bool = False
+    placement: placement.Placement | None = None
+    """The CPUs of the game's containers (`cpuset_cpus`; None: the engine chooses)."""
 
     def holder(self, pod: str) -> str:
         """The container holding the pod's network: its infra container or its only one."""
@@ -169,6 +172,12 @@ class DockerBackend(Backend):
         infra_image: the image of the infra containers (needs `sleep`).
         teardown_timeout: wall seconds for removing a game.
         poll_seconds: wall seconds between state polls in `wait`.
+        cpu_placement: "auto" (a lockstep game's containers on one CPU, when the
+            engine has this machine's CPUs) or "off" (None: `placement.placement_mode()`).
+        placer: hands out the CPUs (default: the runner's, shared by its backends).
+
+    Raises:
+        ValueError: an unknown `cpu_placement`.
     """
 
     name = "docker"
@@ -182,7 +191,12 @@ class DockerBackend(Backend):
         infra_image: str = "sim-ctrl/rcll-sim:latest",
         teardown_timeout: float = TEARDOWN_TIMEOUT_SECONDS,
         poll_seconds: float = POLL_SECONDS,
+        cpu_placement: str | None = None,
+        placer: placement.Placer | None = None,
     ):
+        self.cpu_placement = placement.placement_mode(cpu_placement)
+        self.placer = placer
+        self._engine_cpus_checked = False
         self.base_url = base_url or os.environ.get("DOCKER_HOST") or "unix:///var/run/docker.sock"
         self.logs_dir = logs_dir
         self.image_tag = image_tag
@@ -208,18 +222,19 @@ class DockerBackend(Backend):
         self._require_image(self.infra_image, None)
         if self.image_tag:
             _asked_for(self.image_tag)
-        handle = DockerHandle(context)
+        handle = DockerHandle(context, placement=self._place(plan))
         try:
             self._launch(plan, objects, handle)
         except BaseException:
             self.teardown(handle)
             raise
         log.info(
-            "%s: started %d containers in %d pods on %s",
+            "%s: started %d containers in %d pods on %s, %s",
             context.namespace,
             len(handle.containers),
             len(handle.infra),
             ", ".join(handle.networks),
+            placement.describe(handle.placement),
         )
         return handle
 
@@ -283,6 +298,8 @@ class DockerBackend(Backend):
         finally:
             if own.files_dir is not None:
                 shutil.rmtree(own.files_dir, ignore_errors=True)
+            if own.placement is not None:
+                self._placer().release(own.placement)
         log.debug("%s: torn down", own.context.namespace)
 
     def cleanup(self, store: str, is_live: ClaimIsLive) -> list[str]:
@@ -310,6 +327,51 @@ class DockerBackend(Backend):
                 f"{namespace} ({job_name}): {len(ids)} container(s), {len(nets)} network(s)"
             )
         return removed
+
+    # ---- CPU placement ----------------------------------------------------------
+    def _placer(self) -> placement.Placer:
+        return self.placer or placement.placer()
+
+    def _place(self, plan: pods.GamePlan) -> placement.Placement | None:
+        """The game's CPUs (`placement.place_game`), if the engine can take them."""
+        if self.cpu_placement == "off" or not self._engine_takes_cpusets():
+            return None
+        return placement.place_game(
+            self.cpu_placement, [(c.argv, c.env) for c in plan.containers], self._placer()
+        )
+
+    def _engine_takes_cpusets(self) -> bool:
+        """Whether the engine has the CPUs this runner places on: the same number as this
+        machine (a remote engine may have others) and cpusets (asked once per backend)."""
+        if not self._engine_cpus_checked:
+            self._engine_cpus_checked = True
+            with self._errors("read the engine's CPUs"):
+                info = self._client().info()
+            engine, ours = info.get("NCPU"), os.cpu_count()
+            if engine != ours:
+                _no_pinning(
+                    f"the Docker engine at {self.base_url} has {engine} CPUs and this "
+                    f"machine {ours} (another machine's engine?)"
+                )
+            elif not info.get("CPUSet", True):
+                _no_pinning(f"the Docker engine at {self.base_url} has no cpuset cgroup")
+        return not _pinning_refused.is_set()
+
+    def _with_cpuset(self, handle: DockerHandle, create: Callable[[dict[str, Any]], Any]) -> Any:
+        """`create(host_config_options)` with the game's `cpuset_cpus`; without it if the
+        engine refuses the cpuset (then no later game asks for one)."""
+        if handle.placement is None or _pinning_refused.is_set():
+            return create({})
+        try:
+            return create({"cpuset_cpus": handle.placement.cpu_list})
+        except TemporaryError as error:
+            if "cpuset" not in str(error).lower() and "requested cpus" not in str(error).lower():
+                raise
+            _no_pinning(
+                f"the Docker engine at {self.base_url} refused cpuset "
+                f"{handle.placement.cpu_list}: {error}"
+            )
+            return create({})
 
     # ---- naming ---------------------------------------------------------------------
     def image_name(self, image: str) -> str:
@@ -427,31 +489,36 @@ class DockerBackend(Backend):
         api = self._client()
         name = f"{object_prefix(handle.context)}-{pod.name}"
         endpoint = api.create_endpoint_config(aliases=aliases or None)
-        host_config = api.create_host_config(
-            network_mode=networks[0],
-            read_only=True,
-            cap_drop=["ALL"],
-            security_opt=["no-new-privileges"],
-            mem_limit=INFRA_MEMORY,
-            memswap_limit=INFRA_MEMORY,
-            init=True,
-        )
-        created = self._create_named(
-            "container",
-            name,
-            handle.context,
-            lambda: api.create_container(
-                self.infra_image,
-                command=INFRA_COMMAND,
-                entrypoint=[],
-                name=name,
-                hostname=pod.hostname[:63],
-                user="65534:65534",
-                labels={**labels, LABEL_POD: pod.name},
-                host_config=host_config,
-                networking_config=api.create_networking_config({networks[0]: endpoint}),
-            ),
-        )
+
+        def create(cpuset: dict[str, Any]) -> Any:
+            host_config = api.create_host_config(
+                network_mode=networks[0],
+                read_only=True,
+                cap_drop=["ALL"],
+                security_opt=["no-new-privileges"],
+                mem_limit=INFRA_MEMORY,
+                memswap_limit=INFRA_MEMORY,
+                init=True,
+                **cpuset,
+            )
+            return self._create_named(
+                "container",
+                name,
+                handle.context,
+                lambda: api.create_container(
+                    self.infra_image,
+                    command=INFRA_COMMAND,
+                    entrypoint=[],
+                    name=name,
+                    hostname=pod.hostname[:63],
+                    user="65534:65534",
+                    labels={**labels, LABEL_POD: pod.name},
+                    host_config=host_config,
+                    networking_config=api.create_networking_config({networks[0]: endpoint}),
+                ),
+            )
+
+        created = self._with_cpuset(handle, create)
         with self._lock:
             handle.infra[pod.name] = created["Id"]
         with self._errors(f"connect pod {pod.name} to its networks"):
@@ -511,32 +578,37 @@ class DockerBackend(Backend):
                 "hostname": pod.hostname[:63],
                 "networking_config": api.create_networking_config({mode: endpoint}),
             }
-        host_config = api.create_host_config(
-            network_mode=mode,
-            cap_drop=["ALL"],
-            security_opt=["no-new-privileges"],
-            binds=binds or None,
-            **limits,
-            **team,
-        )
         name = f"{object_prefix(handle.context)}-{pod.name}-{container.name}"
-        created = self._create_named(
-            "container",
-            name,
-            handle.context,
-            lambda: api.create_container(
-                self.image_name(container.image),
-                command=container.args or None,
-                entrypoint=container.command or None,
-                environment=container.env,
-                working_dir=container.working_dir or None,
-                name=name,
-                user=TEAM_USER if pod.is_team else None,
-                labels={**labels, LABEL_POD: pod.name, LABEL_CONTAINER: container.name},
-                host_config=host_config,
-                **own,
-            ),
-        )
+
+        def create(cpuset: dict[str, Any]) -> Any:
+            host_config = api.create_host_config(
+                network_mode=mode,
+                cap_drop=["ALL"],
+                security_opt=["no-new-privileges"],
+                binds=binds or None,
+                **limits,
+                **team,
+                **cpuset,
+            )
+            return self._create_named(
+                "container",
+                name,
+                handle.context,
+                lambda: api.create_container(
+                    self.image_name(container.image),
+                    command=container.args or None,
+                    entrypoint=container.command or None,
+                    environment=container.env,
+                    working_dir=container.working_dir or None,
+                    name=name,
+                    user=TEAM_USER if pod.is_team else None,
+                    labels={**labels, LABEL_POD: pod.name, LABEL_CONTAINER: container.name},
+                    host_config=host_config,
+                    **own,
+                ),
+            )
+
+        created = self._with_cpuset(handle, create)
         if not isinstance(network, str):
             with self._errors(f"connect pod {pod.name} to its networks"):
                 for extra in more:
@@ -830,6 +902,16 @@ class DockerBackend(Backend):
         if not isinstance(handle, DockerHandle):
             raise TypeError(f"not a docker backend handle: {handle!r}")
         return handle
+
+
+_pinning_refused = threading.Event()
+"""Set once this runner found an engine it cannot place on (said once in the log)."""
+
+
+def _no_pinning(why: str) -> None:
+    if not _pinning_refused.is_set():
+        _pinning_refused.set()
+        log.warning("%s: games run without CPU placement", why)
 
 
 def _asked_for(tag: str) -> None:

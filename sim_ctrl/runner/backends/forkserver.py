@@ -48,6 +48,7 @@ from sim_ctrl.config import (
     FORK_SERVER_REPLY_TIMEOUT_SECONDS,
     FORK_SERVER_START_TIMEOUT_SECONDS,
 )
+from sim_ctrl.runner import placement
 
 log = logging.getLogger(__name__)
 
@@ -272,8 +273,16 @@ class ForkServer:
             )
 
     # ---- requests ----------------------------------------------------------------
-    def spawn(self, argv: list[str], env: dict[str, str], cwd: Path, log_fd: int) -> ForkedChild:
-        """Fork a child running argv with env in cwd, stdout and stderr on log_fd.
+    def spawn(
+        self,
+        argv: list[str],
+        env: dict[str, str],
+        cwd: Path,
+        log_fd: int,
+        cpus: placement.Placement | None = None,
+    ) -> ForkedChild:
+        """Fork a child running argv with env in cwd, stdout and stderr on log_fd, on
+        the CPUs of `cpus` (None: those of the fork server) before it runs any code.
 
         Raises:
             ForkServerError: the server refused it (the reason says why; exec it
@@ -285,9 +294,11 @@ class ForkServer:
                 raise ForkServerError("the fork server is gone")
             ident = next(self._ids)
             self._requests[ident] = request
-        message = zygote.encode(
-            {"op": "spawn", "id": ident, "argv": argv, "env": env, "cwd": str(cwd)}
-        )
+        request_doc: dict[str, Any] = {"op": "spawn", "id": ident, "argv": argv, "env": env}
+        request_doc["cwd"] = str(cwd)
+        if cpus is not None:
+            request_doc["cpus"] = sorted(cpus.cpus)
+        message = zygote.encode(request_doc)
         try:
             with self._send_lock:
                 socket.send_fds(self._sock, [message], [log_fd])

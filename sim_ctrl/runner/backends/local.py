@@ -65,6 +65,7 @@ from typing import IO
 from sim_ctrl import lifeline
 from sim_ctrl.config import TEARDOWN_TIMEOUT_SECONDS
 from sim_ctrl.errors import PermanentError, TemporaryError
+from sim_ctrl.runner import placement
 from sim_ctrl.runner.backends import forkserver, pods
 from sim_ctrl.runner.backends.base import (
     Backend,
@@ -423,6 +424,8 @@ class LocalHandle(Handle):
     """The containers' volume files (Secrets among them): removed at teardown, also
     when the logs are retained."""
     torn_down: bool = False
+    placement: placement.Placement | None = None
+    """The CPUs every process of the game runs on (None: the OS chooses)."""
 
     def log_path(self, pod: str, container: str) -> Path:
         return self.workdir / pod / f"{container}.log"
@@ -438,6 +441,12 @@ class LocalBackend(Backend):
         poll_seconds: wall seconds between checks whether processes ended.
         fork_server: fork sim_ctrl's own commands from the fork server (None:
             `forkserver.fork_server_enabled()`, i.e. unless SIM_CTRL_FORK_SERVER=0).
+        cpu_placement: "auto" (a lockstep game's processes on one CPU) or "off"
+            (None: `placement.placement_mode()`, i.e. SIM_CTRL_CPU_PLACEMENT or auto).
+        placer: hands out the CPUs (default: the runner's, shared by its backends).
+
+    Raises:
+        ValueError: an unknown `cpu_placement`.
     """
 
     name = "local"
@@ -449,8 +458,12 @@ class LocalBackend(Backend):
         teardown_timeout: float = TEARDOWN_TIMEOUT_SECONDS,
         poll_seconds: float = POLL_SECONDS,
         fork_server: bool | None = None,
+        cpu_placement: str | None = None,
+        placer: placement.Placer | None = None,
     ):
         self.logs_dir = logs_dir
+        self.cpu_placement = placement.placement_mode(cpu_placement)
+        self.placer = placer
         self.teardown_timeout = teardown_timeout
         self.poll_seconds = poll_seconds
         self.fork_server = forkserver.fork_server_enabled() if fork_server is None else fork_server
@@ -473,6 +486,9 @@ class LocalBackend(Backend):
             raise
         try:
             plan = plan_game(objects, context, address, workdir=handle.workdir)
+            handle.placement = placement.place_game(
+                self.cpu_placement, [(c.argv, c.env) for c in plan.containers], self.placer
+            )
             for container in plan.containers:
                 handle.file_dirs.extend(_write_files(handle.workdir, container))
                 handle.processes.append(self._start(handle, container))
@@ -480,10 +496,11 @@ class LocalBackend(Backend):
             self.teardown(handle)
             raise
         log.info(
-            "%s: started %d processes on %s (%s)",
+            "%s: started %d processes on %s, %s (%s)",
             context.namespace,
             len(handle.processes),
             address,
+            placement.describe(handle.placement),
             handle.workdir,
         )
         return handle
@@ -534,6 +551,8 @@ class LocalBackend(Backend):
             for process in local.processes:
                 process.log_file.close()
             release_address(local.address)
+            if local.placement is not None:
+                (self.placer or placement.placer()).release(local.placement)
             for folder in local.file_dirs:
                 shutil.rmtree(folder, ignore_errors=True)
             if not local.retain:
@@ -596,7 +615,9 @@ class LocalBackend(Backend):
             server = forkserver.shared(default_environment())
             if server is not None:
                 try:
-                    child = server.spawn(plan.argv, env, handle.workdir, log_file.fileno())
+                    child = server.spawn(
+                        plan.argv, env, handle.workdir, log_file.fileno(), handle.placement
+                    )
                 except forkserver.ForkServerError as error:
                     log.debug("%s: %s/%s is exec'd: %s", name, plan.pod, plan.container, error)
                 else:
@@ -614,7 +635,8 @@ class LocalBackend(Backend):
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
                 # SIGKILLed when the starting thread ends: start and tear down in one thread.
-                preexec_fn=lifeline.parent_death_hook(),
+                # The affinity is set before exec: the process and all it starts inherit it.
+                preexec_fn=placement.affinity_hook(handle.placement, lifeline.parent_death_hook()),
             )
         except OSError as error:
             log_file.close()
