@@ -196,7 +196,8 @@ class DockerBackend(Backend):
     ):
         self.cpu_placement = placement.placement_mode(cpu_placement)
         self.placer = placer
-        self._engine_cpus_checked = False
+        self._pinning: bool | None = None
+        """Whether the engine takes this runner's cpusets (None: not asked yet)."""
         self.base_url = base_url or os.environ.get("DOCKER_HOST") or "unix:///var/run/docker.sock"
         self.logs_dir = logs_dir
         self.image_tag = image_tag
@@ -234,7 +235,7 @@ class DockerBackend(Backend):
             len(handle.containers),
             len(handle.infra),
             ", ".join(handle.networks),
-            placement.describe(handle.placement),
+            placement.describe(handle.placement if self._pinning else None),
         )
         return handle
 
@@ -343,33 +344,48 @@ class DockerBackend(Backend):
     def _engine_takes_cpusets(self) -> bool:
         """Whether the engine has the CPUs this runner places on: the same number as this
         machine (a remote engine may have others) and cpusets (asked once per backend)."""
-        if not self._engine_cpus_checked:
-            self._engine_cpus_checked = True
+        if self._pinning is None:
             with self._errors("read the engine's CPUs"):
                 info = self._client().info()
             engine, ours = info.get("NCPU"), os.cpu_count()
+            self._pinning = True
             if engine != ours:
-                _no_pinning(
+                self._no_pinning(
                     f"the Docker engine at {self.base_url} has {engine} CPUs and this "
                     f"machine {ours} (another machine's engine?)"
                 )
             elif not info.get("CPUSet", True):
-                _no_pinning(f"the Docker engine at {self.base_url} has no cpuset cgroup")
-        return not _pinning_refused.is_set()
+                self._no_pinning(f"the Docker engine at {self.base_url} has no cpuset cgroup")
+        return self._pinning
+
+    def _no_pinning(self, why: str) -> None:
+        """Place no more games on this engine; say why (once per reason and runner)."""
+        if self._pinning is False:
+            return
+        self._pinning = False
+        with _said_lock:
+            if why in _said:
+                return
+            _said.add(why)
+        log.warning("%s: games run without CPU placement", why)
 
     def _with_cpuset(self, handle: DockerHandle, create: Callable[[dict[str, Any]], Any]) -> Any:
         """`create(host_config_options)` with the game's `cpuset_cpus`; without it if the
         engine refuses the cpuset (then no later game asks for one)."""
-        if handle.placement is None or _pinning_refused.is_set():
+        if handle.placement is None or not self._pinning:
             return create({})
         try:
             return create({"cpuset_cpus": handle.placement.cpu_list})
         except TemporaryError as error:
-            if "cpuset" not in str(error).lower() and "requested cpus" not in str(error).lower():
+            cause = error.__cause__
+            said = str(getattr(cause, "explanation", None) or cause or error)
+            if not isinstance(cause, docker.errors.APIError) or not (
+                "cpuset" in said.lower() or "requested cpus" in said.lower()
+            ):
                 raise
-            _no_pinning(
+            self._no_pinning(
                 f"the Docker engine at {self.base_url} refused cpuset "
-                f"{handle.placement.cpu_list}: {error}"
+                f"{handle.placement.cpu_list} ({said})"
             )
             return create({})
 
@@ -904,14 +920,9 @@ class DockerBackend(Backend):
         return handle
 
 
-_pinning_refused = threading.Event()
-"""Set once this runner found an engine it cannot place on (said once in the log)."""
-
-
-def _no_pinning(why: str) -> None:
-    if not _pinning_refused.is_set():
-        _pinning_refused.set()
-        log.warning("%s: games run without CPU placement", why)
+_said_lock = threading.Lock()
+_said: set[str] = set()
+"""Why games of this runner run without CPU placement, as said in the log (once each)."""
 
 
 def _asked_for(tag: str) -> None:
