@@ -72,6 +72,9 @@ class Mode(Agent):
         self.kinds_asked = frozenset(kinds)
         return kinds
 
+    def news_machines(self) -> Any:
+        return self.inner.news_machines() if self.mode == "now" else None
+
 
 def kind(message: dict[str, Any]) -> str:
     """A message's kind for `--kinds`: its method, an answer or error, a skill's status."""

@@ -28,8 +28,17 @@ from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.client import sync_params
-from sim_ctrl.protocol.sleep import Inbox, parse_not_news
-from sim_ctrl.protocol.vocabulary import Team
+from sim_ctrl.protocol.sleep import ROUTINE_KINDS, Inbox, parse_news_machines, parse_not_news
+from sim_ctrl.protocol.tasks import (
+    Acquire,
+    Prepare,
+    Skill,
+    Task,
+    TaskAgent,
+    WaitUntil,
+    _Running,
+)
+from sim_ctrl.protocol.vocabulary import Team, machine_names
 from sim_ctrl.sim.config import RulesConfig
 from sim_ctrl.sim.game import Game, TeamSetup
 
@@ -93,7 +102,8 @@ def test_the_sdk_says_how_long_an_agent_sleeps() -> None:
     idle = make_agent("idle")
     assert sync_params(idle) == {
         "sleep_until": "news",
-        "not_news": ["results", "robot_info", "skill_running"],
+        "not_news": ["order_info", "results", "robot_info", "skill_running"],
+        "news_machines": [],
     }
 
 
@@ -216,6 +226,9 @@ class Recorder(Agent):
     def not_news(self) -> Any:
         return self.inner.not_news() if self.sleeps else ()
 
+    def news_machines(self) -> Any:
+        return self.inner.news_machines() if self.sleeps else None
+
 
 def test_what_an_agent_sleeps_through_reaches_it_later_in_order() -> None:
     asleep, awake = Recorder(make_agent("greedy"), True), Recorder(make_agent("greedy"), False)
@@ -250,23 +263,31 @@ def test_sleeping_through_own_answers_saves_rounds() -> None:
         assert calls[0] < 0.85 * calls[1], (name, calls)
 
 
-def test_a_tcp_game_takes_the_steps_of_the_game_in_process() -> None:
+@pytest.mark.parametrize(
+    ("seed", "cyan", "magenta"), [(5, "greedy", "pddl"), (6, "idle", "greedy")]
+)
+def test_a_tcp_game_takes_the_steps_of_the_game_in_process(
+    seed: int, cyan: str, magenta: str
+) -> None:
+    """Also with the sleep of each kind of reference agent: until news, not_news,
+    news_machines (greedy names the machines its robots wait on, idle none)."""
     rules = {"production_time": 240.0, "prepare_loss_probability": 0.1}
     in_process = Game(
-        5,
-        TeamSetup("A", make_agent("greedy"), agent_name="A"),
-        TeamSetup("B", make_agent("pddl"), agent_name="B"),
+        seed,
+        TeamSetup("A", make_agent(cyan), agent_name="A"),
+        TeamSetup("B", make_agent(magenta), agent_name="B"),
         RulesConfig.from_dict(rules),
     ).play()
     awake = Game(
-        5,
-        TeamSetup("A", Awake(make_agent("greedy")), agent_name="A"),
-        TeamSetup("B", Awake(make_agent("pddl")), agent_name="B"),
+        seed,
+        TeamSetup("A", Awake(make_agent(cyan)), agent_name="A"),
+        TeamSetup("B", Awake(make_agent(magenta)), agent_name="B"),
         RulesConfig.from_dict(rules),
     ).play()
+    assert awake["events"] == in_process["events"]
     # A generous step timeout: a skipped step on a busy machine would change the game.
-    with running_refbox(seed=5, rules=rules, step_timeout=30.0) as box:
-        agents = [box.agent("greedy", CYAN), box.agent("pddl", MAGENTA)]
+    with running_refbox(seed=seed, rules=rules, step_timeout=30.0) as box:
+        agents = [box.agent(cyan, CYAN), box.agent(magenta, MAGENTA)]
         report = box.join(6 * WAIT)
         for agent in agents:
             agent.join()
@@ -355,3 +376,130 @@ def test_clips_robot_connections_play_the_game_of_clips_in_process() -> None:
     assert report["points"] == in_process["points"]
     # Each robot connection sleeps on its own: none takes every step of its team.
     assert max(steps[:3]) < in_process["agents"]["CYAN"]["calls"], steps
+
+
+# ---- sleeping through other machines' changes (news_machines) -------------------------
+def machine_info(states: dict[str, str]) -> dict[str, Any]:
+    entries = [{"name": name, "state": state} for name, state in states.items()]
+    return msg.notification(msg.MACHINE_INFO, {"team_color": "CYAN", "machines": entries})
+
+
+def test_an_inbox_wakes_only_for_changes_of_the_machines_named() -> None:
+    inbox = Inbox()
+    current = tick(9.0)
+    inbox.ask(math.inf, news_machines=frozenset({"C-DS"}))
+    first = machine_info({"C-BS": "IDLE", "C-DS": "IDLE"})
+    assert inbox.offer(1.0, [first], lambda: current) == [first]  # nothing to compare with
+    bs = machine_info({"C-BS": "PROCESSING", "C-DS": "IDLE"})
+    back = machine_info({"C-BS": "IDLE", "C-DS": "IDLE"})
+    assert inbox.offer(2.0, [bs], lambda: current) is None  # another machine changed
+    assert inbox.offer(3.0, [tick(3.0), back], lambda: current) is None
+    ds = machine_info({"C-BS": "IDLE", "C-DS": "PREPARED"})
+    # Each machine_info slept through comes later, as it was, in order.
+    assert inbox.offer(4.0, [ds], lambda: current) == [bs, back, current, ds]
+    # A change counts from the machine_info last offered, got or slept through ...
+    inbox.ask(math.inf, news_machines=frozenset({"C-BS", "C-DS"}))
+    assert inbox.offer(5.0, [ds], lambda: current) is None
+    # ... also while awake, so that a listener falling asleep again compares right.
+    inbox.ask(0.0)
+    up = machine_info({"C-BS": "PROCESSING", "C-DS": "PREPARED"})
+    assert inbox.offer(6.0, [up], lambda: current) == [ds, up]
+    inbox.ask(math.inf, news_machines=frozenset({"C-BS"}))
+    assert inbox.offer(7.0, [up], lambda: current) is None
+    inbox.ask(math.inf)  # None: any machine_info is news, as without the filter
+    assert inbox.offer(8.0, [up], lambda: current) == [up, up]
+    inbox.ask(math.inf, frozenset({"order_info"}), frozenset())
+    orders = msg.notification(msg.ORDER_INFO, {"orders": []})
+    assert inbox.offer(9.0, [orders, bs], lambda: current) is None  # no machine is news
+
+
+def test_news_machines_must_be_the_teams_own() -> None:
+    cyan = machine_names(Team.CYAN)
+    assert parse_news_machines(None, cyan) is None
+    assert parse_news_machines([], cyan) == frozenset()
+    assert parse_news_machines(["C-BS", "C-DS"], cyan) == {"C-BS", "C-DS"}
+    for bad in ("C-BS", [1], ["M-BS"]):
+        with pytest.raises(ValueError, match="news_machines") as error:
+            parse_news_machines(bad, cyan)
+        assert "C-BS, C-DS, C-RS1" in str(error.value)  # says which are allowed
+
+
+def test_the_refbox_refuses_news_machines_that_are_not_the_teams() -> None:
+    with running_refbox(rules=SHORT_GAME) as box:
+        cyan = box.client(CYAN)
+        box.client(MAGENTA, autosync=True)
+        cyan.next_step()
+        for bad in ("C-BS", ["M-RS1"], [None]):
+            answer = cyan.call("sync", {"sleep_until": "news", "news_machines": bad})
+            assert answer["error"]["code"] == msg.INVALID_PARAMS, bad
+            assert "news_machines" in answer["error"]["message"]
+            assert "C-RS1" in answer["error"]["message"]  # says what is allowed
+        answer = cyan.call("sync", {"sleep_until": 1.0, "news_machines": ["C-RS1"]})
+        assert "result" in answer
+        cyan.start_autosync()
+        box.join(WAIT)
+
+
+def test_an_agent_naming_machines_not_its_own_is_refused_in_process_too() -> None:
+    class Wrong(Sleeper):
+        def news_machines(self) -> list[str]:
+            return ["M-BS"]
+
+    report = Game(4, TeamSetup("A", Wrong(math.inf), agent_name="A"), None).play()
+    assert report["agents"]["CYAN"]["status"] == "CRASHED"
+    assert "news_machines" in report["agents"]["CYAN"]["message"]
+
+
+class Waiter(TaskAgent):
+    NEWS_BY_ACTIONS = True
+    NOT_NEWS = ROUTINE_KINDS
+
+
+def nothing() -> Task:
+    yield from ()
+
+
+def test_a_task_agent_names_the_machines_its_robots_wait_on() -> None:
+    agent = Waiter()
+    agent.setup(Game(1, TeamSetup("A", None)).referee.hello(Team.CYAN))
+    r1, r2, r3 = agent.robot_names
+
+    def doing(**actions: Any) -> None:
+        agent._tasks = {robot: _Running(nothing(), action) for robot, action in actions.items()}
+
+    assert agent.news_machines() is None  # robots without a task choose from anything
+    doing(**{r1: Skill(r1, "x"), r2: Skill(r2, "y"), r3: Acquire("lock")})
+    assert agent.news_machines() == frozenset()
+    assert agent.not_news() == ROUTINE_KINDS | {"order_info"}
+    wait = WaitUntil(lambda w: False, wakes=math.inf, machines=("C-BS",))
+    doing(**{r1: wait, r2: Prepare("C-DS", {"gate": 1}), r3: Skill(r3, "x")})
+    assert agent.news_machines() == {"C-BS", "C-DS"}
+    doing(**{r1: wait, r2: WaitUntil(lambda w: False, wakes=math.inf), r3: Skill(r3, "x")})
+    assert agent.news_machines() is None  # a wait that may read anything
+    assert agent.not_news() == ROUTINE_KINDS
+    TaskAgent.setup(plain := TaskAgent(), Game(1, TeamSetup("A", None)).referee.hello(Team.CYAN))
+    assert plain.news_machines() is None  # NEWS_BY_ACTIONS is the subclass's to say
+
+
+def test_greedy_takes_each_machine_info_it_slept_through_in_turn() -> None:
+    game = Game(1, TeamSetup("A", None))
+    greedy = make_agent("greedy")
+    greedy.setup(game.referee.hello(Team.CYAN))
+    game.start()
+    start = [game.game_state(Team.CYAN), machine_info_of(game)]
+    greedy.step(0.0, start)
+    books = greedy.books  # type: ignore[attr-defined]
+    books.slide["C-RS1"] = 2
+    broke = machine_info_of(game, {"C-RS1": "BROKEN"})
+    # Seen in one batch, the break and the repair still empty the slide (rules §3.8).
+    greedy.step(40.0, [broke, machine_info_of(game), game.game_state(Team.CYAN)])
+    assert books.slide["C-RS1"] == 0
+    assert books.states["C-RS1"] == "IDLE"
+
+
+def machine_info_of(game: Game, states: dict[str, str] | None = None) -> dict[str, Any]:
+    """The team's machine_info now, with some states replaced."""
+    info = game.referee.info(Team.CYAN, msg.MACHINE_INFO)
+    for entry in info["machines"]:
+        entry["state"] = (states or {}).get(entry["name"], entry["state"])
+    return msg.notification(msg.MACHINE_INFO, info)

@@ -21,7 +21,8 @@ import re
 from typing import Any
 
 from sim_ctrl.agents.greedy_world import SHELF_SPOTS, Books, Job, Step
-from sim_ctrl.protocol.sleep import NOT_NEWS_KINDS
+from sim_ctrl.protocol import messages as msg
+from sim_ctrl.protocol.sleep import ROUTINE_KINDS
 from sim_ctrl.protocol.tasks import (
     Acquire,
     ActionFailed,
@@ -51,15 +52,22 @@ GRAB_ATTEMPTS = 3
 ENTRY_SPACING = 6.0
 """Seconds between the robots' drives into the field (the entry holds one robot)."""
 FREE_STATES = frozenset({"IDLE", "WAIT-IDLE"})
+KEPT_STATES = frozenset({"PREPARED", "DOWN"})
+"""States in which the time a machine's state was seen matters (news_machines)."""
 """Machine states in which a prepare will be taken now or within the 5 s of WAIT-IDLE."""
 
 
 class GreedyTasks(TaskAgent):
     """Books, small queries and the task coroutines of the greedy agent."""
 
-    NOT_NEWS = frozenset(NOT_NEWS_KINDS)
+    NOT_NEWS = ROUTINE_KINDS
     """Its waits' predicates read machine states, the books and the clock only;
     robot poses are read when a robot chooses, after news (TaskAgent.NOT_NEWS)."""
+    NEWS_BY_ACTIONS = True
+    """Its waits name their machines; an idle robot's wait reads the books (any
+    machine). The books take each machine_info in turn (`step`), so changes
+    learnt late count the same, except for when they were seen
+    (`Books.state_since`): see `news_machines`."""
 
     def setup(self, hello: dict[str, Any]) -> None:
         super().setup(hello)
@@ -80,11 +88,31 @@ class GreedyTasks(TaskAgent):
     def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
         world = self.world
         assert world is not None, "setup() was not called"
-        # Fold the news into the books before any task resumes.
-        world.update(now, messages)
+        # Fold the news into the books before any task resumes: each machine_info
+        # of the rounds slept through in turn, so that no state is missed.
+        start = 0
+        for i, message in enumerate(messages):
+            if message.get("method") == msg.MACHINE_INFO and i + 1 < len(messages):
+                world.update(now, messages[start : i + 1])
+                start = i + 1
+                if world.running:
+                    self.books.observe(world)
+        world.update(now, messages[start:] if start else messages)
         if world.running:
             self.books.observe(world)
         return super().step(now, [])  # the messages are folded in already
+
+    def news_machines(self) -> frozenset[str] | None:
+        """The machines the robots wait on (TaskAgent.news_machines), and a DS or
+        RS that is PREPARED or DOWN: how long it stays PREPARED is counted from
+        when its state was seen (`_stale_prepared`); it becomes PREPARED
+        otherwise only with our prepare, which waits on it."""
+        machines = super().news_machines()
+        if machines is None:
+            return None
+        books = self.books
+        kept = [m for m in (books.ds, *books.ring_stations) if self.state(m) in KEPT_STATES]
+        return machines.union(kept) if kept else machines
 
     # ---- hooks for the choice ------------------------------------------------------
     def _ready(self, job: Job) -> bool:
@@ -181,6 +209,7 @@ class GreedyTasks(TaskAgent):
             timeout=30.0,
             what=f"{bs}",
             wakes=math.inf,  # a machine state: news
+            machines=(bs,),
         )
         for attempt in range(GRAB_ATTEMPTS):
             try:
@@ -254,6 +283,7 @@ class GreedyTasks(TaskAgent):
                     timeout=WAIT_FOR_MACHINE,
                     what=machine,
                     wakes=self._put_from(job, step),
+                    machines=(machine,),  # its state, and its slide or cap in the books
                 )
             yield self._goto(robot, f"{machine}-I")
             yield Prepare(machine, dict(step.params), timeout=60.0)
@@ -289,6 +319,7 @@ class GreedyTasks(TaskAgent):
                 timeout=150.0,
                 what=f"{cs} to retrieve the cap",
                 wakes=math.inf,  # a machine state: news
+                machines=(cs,),
             )
             if self.state(cs) == "BROKEN":
                 raise ActionFailed(f"{cs} broke while retrieving the cap")

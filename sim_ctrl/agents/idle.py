@@ -17,3 +17,6 @@ class IdleAgent(Agent):
 
     def not_news(self) -> tuple[str, ...]:
         return NOT_NEWS_KINDS
+
+    def news_machines(self) -> frozenset[str]:
+        return frozenset()  # no machine's change either

@@ -12,10 +12,12 @@ to do until something happens (every robot busy with a skill, say) answers
 a game time, or `math.inf`, and is not called for rounds whose only news is
 the periodic game_state before that time. While it sleeps, `not_news()`
 names kinds of messages that do not wake it either (the answers to its own
-requests, a skill's start, robot_info: `sim_ctrl.protocol.sleep`); what it
-sleeps through is handed to its next step, in order. Over TCP the client SDK
-sends the same answers with its `sync`, and the refbox skips the same
-rounds, so a game is the same in process and over the wire.
+requests, a skill's start, robot_info, order_info: `sim_ctrl.protocol.sleep`)
+and `news_machines()` the machines whose changes do (a machine_info about
+others does not); what it sleeps through is handed to its next step, in
+order. Over TCP the client SDK sends the same answers with its `sync`, and
+the refbox skips the same rounds, so a game is the same in process and over
+the wire.
 """
 
 from __future__ import annotations
@@ -59,3 +61,14 @@ class Agent:
         come with its next step, after the ones of the rounds it slept through.
         """
         return ()
+
+    def news_machines(self) -> Collection[str] | None:
+        """While the agent sleeps, the machines (of its team) whose changes wake
+        it: a machine_info in which none of them changed does not (asked after
+        every step, with `sleep_until`). The default None: any change wakes it.
+
+        The machine_info it sleeps through comes with its next step, each as it
+        was, in order: an agent that names machines must not mind learning of
+        the others' changes late (each state, but at the later step's time).
+        """
+        return None

@@ -221,7 +221,8 @@ class RunSummary:
 def sync_params(agent: Agent) -> dict[str, Any]:
     """The `sync` params that tell the refbox how long `agent` may sleep
     (`Agent.sleep_until`): `{"sleep_until": T}`, "news" for no time limit,
-    and what does not wake it meanwhile (`Agent.not_news`): `"not_news": [...]`."""
+    and what does not wake it meanwhile (`Agent.not_news`): `"not_news": [...]`,
+    `"news_machines": [...]` (`Agent.news_machines`)."""
     until = float(agent.sleep_until())
     if until <= 0.0:
         return {}
@@ -229,6 +230,9 @@ def sync_params(agent: Agent) -> dict[str, Any]:
     kinds = agent.not_news()
     if kinds:
         params["not_news"] = sorted(kinds)
+    machines = agent.news_machines()
+    if machines is not None:
+        params["news_machines"] = sorted(machines)
     return params
 
 

@@ -71,6 +71,10 @@ class WaitUntil(Action):
     """For `TaskAgent.sleep_until`: the game time from which the predicate may
     turn true without news (math.inf: only news, a machine's state say, can
     make it true); None: unknown, so the agent is called every round."""
+    machines: tuple[str, ...] | None = None
+    """For `TaskAgent.news_machines`: the only machines whose state the
+    predicate reads (besides the clock and what the agent's own tasks change);
+    None: it may read anything of the world."""
 
 
 @dataclass
@@ -107,12 +111,23 @@ class TaskAgent(Agent):
     name them all (`sim_ctrl.protocol.sleep.NOT_NEWS_KINDS`): the runtime itself
     acts on none of them (a skill's answer and start only lead on to its end)."""
 
+    NEWS_BY_ACTIONS = False
+    """Whether the agent acts on machine_info and order_info only through its
+    robots' actions: a `Prepare` (its machine), a `WaitUntil` that names its
+    `machines` — and a robot choosing its next task, which may read anything.
+    A subclass that says so sleeps, while every robot runs a skill, waits for a
+    lock, a prepare or named machines, through order_info and the changes of
+    other machines (`news_machines`, `not_news`), so it must not mind learning
+    of them late (`Agent.news_machines`)."""
+
     def __init__(self) -> None:
         self.world: World | None = None
         self.locks: dict[str, str] = {}
         self.prepared: dict[str, dict[str, Any]] = {}
         """The instruction of each machine we saw take our prepare, while it is PREPARED."""
         self._tasks: dict[str, _Running] = {}
+        self._quiet = self.NOT_NEWS | {msg.ORDER_INFO}
+        """not_news while only the named machines are news (NEWS_BY_ACTIONS)."""
         self._outbox: list[Message] = []
         self._ids = itertools.count(1)
 
@@ -163,7 +178,29 @@ class TaskAgent(Agent):
         return out
 
     def not_news(self) -> frozenset[str]:
+        if self.NEWS_BY_ACTIONS and self.news_machines() is not None:
+            return self._quiet
         return self.NOT_NEWS
+
+    def news_machines(self) -> frozenset[str] | None:
+        """The machines the robots' actions wait on, if every robot runs a skill
+        or waits for a lock, a prepare or named machines (`NEWS_BY_ACTIONS`);
+        None (any machine is news) otherwise."""
+        if not self.NEWS_BY_ACTIONS:
+            return None
+        machines: set[str] = set()
+        for robot in self.robot_names:
+            running = self._tasks.get(robot)
+            action = running.action if running is not None else None
+            if isinstance(action, (Skill, Acquire)):
+                continue
+            if isinstance(action, Prepare):
+                machines.add(action.machine)
+            elif isinstance(action, WaitUntil) and action.machines is not None:
+                machines.update(action.machines)
+            else:
+                return None
+        return frozenset(machines)
 
     def sleep_until(self) -> float:
         """Until when no robot's task can move on without news: every robot runs

@@ -46,8 +46,8 @@ from typing import Any
 
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.messages import is_number
-from sim_ctrl.protocol.sleep import parse_not_news
-from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team
+from sim_ctrl.protocol.sleep import parse_news_machines, parse_not_news
+from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team, machine_names
 from sim_ctrl.protocol.wire import WireError, decode, encode
 from sim_ctrl.refbox.client import Client, _Round
 from sim_ctrl.refbox.clock import Clock
@@ -519,11 +519,15 @@ class RefboxServer(Clock, Hello):
             return
         try:
             not_news = parse_not_news(params.get("not_news") if isinstance(params, dict) else None)
+            machines = parse_news_machines(
+                params.get("news_machines") if isinstance(params, dict) else None,
+                machine_names(client.team) if client.team is not None else (),
+            )
         except ValueError as error:
             client.send(msg.error(request_id, msg.INVALID_PARAMS, str(error)))
             return
         client.sync_until = float(until) if until is not None else -1.0
-        client.inbox.ask(math.inf if sleep == "news" else float(sleep or 0.0), not_news)
+        client.inbox.ask(math.inf if sleep == "news" else float(sleep or 0.0), not_news, machines)
         client.missed = 0
         client.awaiting_sync = False
         assert self._loop is not None

@@ -21,7 +21,7 @@ from typing import Any
 
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
-from sim_ctrl.protocol.sleep import Inbox, parse_not_news
+from sim_ctrl.protocol.sleep import Inbox, parse_news_machines, parse_not_news
 from sim_ctrl.protocol.vocabulary import (
     AgentStatus,
     GamePhase,
@@ -354,7 +354,7 @@ class Game:
                 record.calls += 1
                 try:
                     requests = setup.agent.step(self.now, messages)
-                    self._ask(inbox, setup.agent)
+                    self._ask(team, inbox, setup.agent)
                 except Exception as error:
                     self._agent_crashed(team, record, error)
                     continue
@@ -365,13 +365,18 @@ class Game:
                 return
 
     @staticmethod
-    def _ask(inbox: Inbox, agent: Agent) -> None:
+    def _ask(team: Team, inbox: Inbox, agent: Agent) -> None:
         """Note the agent's sleep after its step, checked as `sync` checks it
         (the kinds only when they changed: agents give the same ones every step)."""
         kinds = agent.not_news()
         if kinds != inbox.not_news:
             kinds = parse_not_news(list(kinds)) if kinds else frozenset()
-        inbox.ask(float(agent.sleep_until()), kinds)
+        machines = agent.news_machines()
+        if machines is not None and machines != inbox.news_machines:
+            machines = parse_news_machines(list(machines), machine_names(team))
+        inbox.ask(
+            float(agent.sleep_until()), kinds, None if machines is None else frozenset(machines)
+        )
 
     def handle_requests(self, team: Team, requests: Any) -> None:
         """Apply an in-process agent's requests; answers go to the team's outbox."""

@@ -32,7 +32,7 @@ import clips
 
 from sim_ctrl.agents.greedy_world import Paths, Timing, order_points
 from sim_ctrl.protocol import messages as msg
-from sim_ctrl.protocol.sleep import NOT_NEWS_KINDS
+from sim_ctrl.protocol.sleep import ROUTINE_KINDS
 from sim_ctrl.protocol.tasks import ActionFailed, Prepare, Skill, Task, TaskAgent, WaitUntil
 from sim_ctrl.protocol.world import World
 
@@ -120,7 +120,7 @@ class ClipsRobot(TaskAgent):
     """Drives one robot; the rules decide (see the module docstring)."""
 
     name = "clips"
-    NOT_NEWS = frozenset(NOT_NEWS_KINDS)
+    NOT_NEWS = ROUTINE_KINDS
     """Its waits read machine states, claims and the clock; the facts read only its
     own robot's pose, which changes only while it runs a skill (TaskAgent.NOT_NEWS)."""
 

@@ -80,7 +80,7 @@ from sim_ctrl.agents.pddl.goals import (
 from sim_ctrl.agents.pddl.mapping import ActionMapping
 from sim_ctrl.agents.pddl.planner import Planner, PlanningError, tidy
 from sim_ctrl.agents.pddl.problem import FillSlideGoal, Knowledge, build_problem
-from sim_ctrl.protocol.sleep import NOT_NEWS_KINDS
+from sim_ctrl.protocol.sleep import ROUTINE_KINDS
 from sim_ctrl.protocol.tasks import ActionFailed, Task, WaitUntil
 
 __all__ = [
@@ -138,7 +138,7 @@ class PddlAgent(GoalSelection, Dispatcher):
     """
 
     name = "pddl"
-    NOT_NEWS = frozenset(NOT_NEWS_KINDS)
+    NOT_NEWS = ROUTINE_KINDS
     """Its waits read machine states, its own books and the clock; robots are read
     when a goal is chosen or planned, after news (TaskAgent.NOT_NEWS)."""
 
