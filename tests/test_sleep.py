@@ -481,6 +481,20 @@ def test_a_task_agent_names_the_machines_its_robots_wait_on() -> None:
     assert plain.news_machines() is None  # NEWS_BY_ACTIONS is the subclass's to say
 
 
+def test_a_task_agent_sees_each_machine_info_it_slept_through_in_turn() -> None:
+    game = Game(1, TeamSetup("A", None))
+    agent = Waiter()
+    agent.setup(game.referee.hello(Team.CYAN))
+    game.start()
+    agent.step(0.0, [game.game_state(Team.CYAN), machine_info_of(game, {"C-CS1": "PREPARED"})])
+    agent.prepared["C-CS1"] = {"operation": "RETRIEVE_CAP"}
+    # PREPARED, used, then DOWN: the prepare is forgotten although DOWN keeps it.
+    used = machine_info_of(game, {"C-CS1": "PROCESSING"})
+    down = machine_info_of(game, {"C-CS1": "DOWN"})
+    agent.step(20.0, [used, down, game.game_state(Team.CYAN)])
+    assert agent.prepared == {}
+
+
 def test_greedy_takes_each_machine_info_it_slept_through_in_turn() -> None:
     game = Game(1, TeamSetup("A", None))
     greedy = make_agent("greedy")

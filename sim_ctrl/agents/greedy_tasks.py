@@ -21,7 +21,6 @@ import re
 from typing import Any
 
 from sim_ctrl.agents.greedy_world import SHELF_SPOTS, Books, Job, Step
-from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.sleep import ROUTINE_KINDS
 from sim_ctrl.protocol.tasks import (
     Acquire,
@@ -65,8 +64,8 @@ class GreedyTasks(TaskAgent):
     robot poses are read when a robot chooses, after news (TaskAgent.NOT_NEWS)."""
     NEWS_BY_ACTIONS = True
     """Its waits name their machines; an idle robot's wait reads the books (any
-    machine). The books take each machine_info in turn (`step`), so changes
-    learnt late count the same, except for when they were seen
+    machine). The books take each machine_info in turn (`machines_seen`), so
+    changes learnt late count the same, except for when they were seen
     (`Books.state_since`): see `news_machines`."""
 
     def setup(self, hello: dict[str, Any]) -> None:
@@ -76,6 +75,8 @@ class GreedyTasks(TaskAgent):
         config = hello.get("config", {})
         self.production_time = float(config.get("production_time", 900.0))
         self.overtime_length = float(config.get("overtime", 300.0))
+        self.timed = (self.books.ds, *self.books.ring_stations)
+        """The machines whose time in a state the choice reads (`news_machines`)."""
         self.entering: set[str] = set()
         self.avoid: dict[str, float] = {}
         self.strikes: dict[str, tuple[float, int]] = {}
@@ -85,22 +86,14 @@ class GreedyTasks(TaskAgent):
             if {"mps", "entry"} & set(node.get("properties", {}))
         }
 
-    def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    def machines_seen(self) -> None:
+        """Fold machine state changes into the books before any task resumes (each
+        machine_info of the rounds slept through in turn: TaskAgent.step)."""
+        super().machines_seen()
         world = self.world
-        assert world is not None, "setup() was not called"
-        # Fold the news into the books before any task resumes: each machine_info
-        # of the rounds slept through in turn, so that no state is missed.
-        start = 0
-        for i, message in enumerate(messages):
-            if message.get("method") == msg.MACHINE_INFO and i + 1 < len(messages):
-                world.update(now, messages[start : i + 1])
-                start = i + 1
-                if world.running:
-                    self.books.observe(world)
-        world.update(now, messages[start:] if start else messages)
+        assert world is not None
         if world.running:
             self.books.observe(world)
-        return super().step(now, [])  # the messages are folded in already
 
     def news_machines(self) -> frozenset[str] | None:
         """The machines the robots wait on (TaskAgent.news_machines), and a DS or
@@ -110,8 +103,9 @@ class GreedyTasks(TaskAgent):
         machines = super().news_machines()
         if machines is None:
             return None
-        books = self.books
-        kept = [m for m in (books.ds, *books.ring_stations) if self.state(m) in KEPT_STATES]
+        assert self.world is not None
+        state = self.world.machine_state
+        kept = [m for m in self.timed if state(m) in KEPT_STATES]
         return machines.union(kept) if kept else machines
 
     # ---- hooks for the choice ------------------------------------------------------

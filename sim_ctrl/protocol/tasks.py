@@ -118,7 +118,8 @@ class TaskAgent(Agent):
     A subclass that says so sleeps, while every robot runs a skill, waits for a
     lock, a prepare or named machines, through order_info and the changes of
     other machines (`news_machines`, `not_news`), so it must not mind learning
-    of them late (`Agent.news_machines`)."""
+    of them late (`Agent.news_machines`): what it keeps of machine states it
+    keeps in `machines_seen`, which sees each state in turn."""
 
     def __init__(self) -> None:
         self.world: World | None = None
@@ -139,6 +140,17 @@ class TaskAgent(Agent):
     def task_failed(self, robot: str, error: BaseException) -> None:
         """Called after a robot's task ended with an uncaught failure."""
         log.debug("%s: task failed: %s", robot, error)
+
+    def machines_seen(self) -> None:
+        """Called after each machine_info the agent gets, in turn (several come
+        in one step after it slept through them), and once per step: fold the
+        machine states into the agent's own books. The runtime forgets the
+        prepares of machines no longer PREPARED (or DOWN)."""
+        world = self.world
+        assert world is not None
+        for machine in list(self.prepared):
+            if world.machine_state(machine) not in ("PREPARED", "DOWN"):
+                del self.prepared[machine]
 
     def idle_until(self, robot: str) -> float:
         """For `sleep_until`: until when `next_task(robot)` gives None without news
@@ -166,10 +178,16 @@ class TaskAgent(Agent):
     def step(self, now: float, messages: list[Message]) -> list[Message]:
         world = self.world
         assert world is not None, "setup() was not called"
-        world.update(now, messages)
-        for machine in list(self.prepared):
-            if world.machine_state(machine) not in ("PREPARED", "DOWN"):
-                del self.prepared[machine]
+        # Each machine_info of rounds slept through in turn (news_machines), so
+        # that `machines_seen` misses no state.
+        start = 0
+        for i, message in enumerate(messages):
+            if message.get("method") == msg.MACHINE_INFO and i + 1 < len(messages):
+                world.update(now, messages[start : i + 1])
+                start = i + 1
+                self.machines_seen()
+        world.update(now, messages[start:] if start else messages)
+        self.machines_seen()
         if world.running:
             for robot in self.robot_names:
                 self._task_advance(robot)
@@ -178,7 +196,7 @@ class TaskAgent(Agent):
         return out
 
     def not_news(self) -> frozenset[str]:
-        if self.NEWS_BY_ACTIONS and self.news_machines() is not None:
+        if self.NEWS_BY_ACTIONS and self._task_machines() is not None:
             return self._quiet
         return self.NOT_NEWS
 
@@ -186,8 +204,9 @@ class TaskAgent(Agent):
         """The machines the robots' actions wait on, if every robot runs a skill
         or waits for a lock, a prepare or named machines (`NEWS_BY_ACTIONS`);
         None (any machine is news) otherwise."""
-        if not self.NEWS_BY_ACTIONS:
-            return None
+        return self._task_machines() if self.NEWS_BY_ACTIONS else None
+
+    def _task_machines(self) -> frozenset[str] | None:
         machines: set[str] = set()
         for robot in self.robot_names:
             running = self._tasks.get(robot)

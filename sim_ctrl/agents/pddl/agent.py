@@ -141,6 +141,10 @@ class PddlAgent(GoalSelection, Dispatcher):
     NOT_NEWS = ROUTINE_KINDS
     """Its waits read machine states, its own books and the clock; robots are read
     when a goal is chosen or planned, after news (TaskAgent.NOT_NEWS)."""
+    NEWS_BY_ACTIONS = True
+    """Its waits name their machines; machine states are folded into its books
+    (`_sync`) and orders read only when a goal is chosen or planned, or between
+    a plan's steps, after news (TaskAgent.NEWS_BY_ACTIONS)."""
 
     def __init__(self, mapping: ActionMapping | None = None, planner: Planner | None = None):
         super().__init__()

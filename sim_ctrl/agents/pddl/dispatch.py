@@ -82,6 +82,8 @@ class Requirement:
     condition: Callable[[World], bool] | None
     what: str
     not_before: float = -math.inf
+    machines: tuple[str, ...] | None = None
+    """The machines whose state the condition reads (`WaitUntil.machines`)."""
 
     def met(self, agent: TaskAgent, robot: str) -> bool:
         world = agent.world
@@ -103,13 +105,22 @@ class Requirement:
         assert world is not None
         if self.not_before > -math.inf:
             yield WaitUntil(
-                _after(self.not_before), what="the delivery window", wakes=self.not_before
+                _after(self.not_before),
+                what="the delivery window",
+                wakes=self.not_before,
+                machines=(),
             )
         what = f"{self.lock or 'the machine'} to have {self.what}"
         for _ in range(LOCK_ROUNDS):
             if self.condition is not None:
                 # Machine states and the books: news (or this step's work).
-                yield WaitUntil(self.condition, timeout=GUARD_TIMEOUT, what=what, wakes=math.inf)
+                yield WaitUntil(
+                    self.condition,
+                    timeout=GUARD_TIMEOUT,
+                    what=what,
+                    wakes=math.inf,
+                    machines=self.machines,
+                )
             if self.lock is not None and agent.locks.get(self.lock) != robot:
                 yield Acquire(self.lock, timeout=LOCK_TIMEOUT)
             if self.condition is None or self.condition(world):
@@ -174,25 +185,32 @@ class Dispatcher(TaskAgent):
         def free(w: World) -> bool:
             return w.machine_state(machine) in FREE
 
+        own = (machine,)  # the conditions read its state and our books
+
         if op == "prepare-cs-retrieve":
-            return Requirement(machine, lambda w: free(w) and not caps.get(machine), "no cap")
+            return Requirement(
+                machine, lambda w: free(w) and not caps.get(machine), "no cap", machines=own
+            )
         if op == "prepare-cs-mount":
-            return Requirement(machine, lambda w: free(w) and bool(caps.get(machine)), "a cap")
+            return Requirement(
+                machine, lambda w: free(w) and bool(caps.get(machine)), "a cap", machines=own
+            )
         if op == "prepare-rs":
             need = world.ring_requirements.get(args["col"].upper(), 0)
             return Requirement(
                 machine,
                 lambda w: free(w) and knowledge.slide.get(machine, 0) >= need,
                 f"{need} slide bases",
+                machines=own,
             )
         window = -math.inf  # a product goes to the DS when it would finish in its window
         info = world.machines.get(machine)
         if isinstance(job.goal, DeliverGoal) and info is not None and info.type == "DS":
             window = job.goal.order.delivery_period_begin - self.ds_min
         if op == "prepare-ds":
-            return Requirement(machine, free, "to be free", not_before=window)
+            return Requirement(machine, free, "to be free", not_before=window, machines=own)
         if op.startswith("prepare-"):
-            return Requirement(machine, free, "to be free")
+            return Requirement(machine, free, "to be free", machines=own)
         if op in ("wp-get-shelf", "wp-put"):
             return Requirement(machine, None, "", not_before=window)
         if op == "wp-put-slide-cc":
@@ -203,6 +221,7 @@ class Dispatcher(TaskAgent):
                     and w.machine_state(machine) not in ("BROKEN", "")
                 ),
                 "room on the slide",
+                machines=own,
             )
         return None
 
@@ -354,6 +373,7 @@ class Dispatcher(TaskAgent):
             timeout=PROCESS_TIMEOUT.get(kind, 120.0),
             what=f"{machine} to finish {op}",
             wakes=math.inf,  # a machine state: news
+            machines=(machine,),
         )
         pieces = self.knowledge.pieces
         if world.machine_state(machine) == "BROKEN":
