@@ -47,6 +47,39 @@ def test_encode_refuses_nan() -> None:
         encode(msg.notification("step", {"game_time": float("nan")}))
 
 
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"a": None, "b": [1, {"c": float("nan")}]},
+        {"a": None, "b": (2.5, float("-inf"))},
+        {"nested": [[None], [[float("inf")]]]},
+    ],
+)
+def test_encode_refuses_nan_and_infinities_next_to_a_null(params: dict[str, object]) -> None:
+    # orjson writes both as null: a null in its output is checked, not trusted.
+    with pytest.raises(ValueError):
+        encode(msg.notification("report", params))
+
+
+def test_encode_writes_nulls_as_the_stdlib_does() -> None:
+    message = msg.notification("report", {"a": None, "b": [None, 1.5, {"c": None}], "d": (None,)})
+    assert encode(message) == wire._stdlib_encode(message)
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        {"a": None, "b": [1, 2.5, "x"], "c": {"d": True}},
+        {"nan": float("nan"), "b": None},
+        {"é": "ü", "n": None},
+        {"big": 2**70},
+        [1, None, float("inf")],
+    ],
+)
+def test_dumps_writes_what_json_dumps_writes(value: object) -> None:
+    assert wire.dumps(value) == json.dumps(value, separators=(",", ":"))
+
+
 def test_encode_keeps_non_ascii_text_valid_utf8() -> None:
     data = encode(msg.notification("beacon", {"robot": "Ünïcødé ✓"}))
     assert decode(data.rstrip(b"\n"))["params"]["robot"] == "Ünïcødé ✓"

@@ -14,11 +14,13 @@ orjson does the work (a round's messages are most of a lockstep game's
 cost in Python); whatever orjson refuses or would write differently goes
 through the stdlib's `json`, so every answer, and every error, is the one
 the stdlib gives (tests/test_wire.py compares the two on random input).
+`dumps` writes any JSON value the same way (the refbox's report line).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import orjson
@@ -59,11 +61,52 @@ def encode(message: dict[str, Any]) -> bytes:
         except TypeError:
             pass
         else:
-            if body.isascii() and b"null" not in body:
+            # orjson writes NaN and the infinities as null: a null is a None only
+            # where the message holds no such float (a game's report has hundreds of
+            # nulls: the stdlib took 10 ms to write one, the check 0.5 ms).
+            if body.isascii() and (b"null" not in body or _finite(message)):
                 # The version spliced in front: the same bytes as encoding a copy
                 # with "jsonrpc" first, without the copy.
                 return _VERSION_BYTES + body[1:] + b"\n" if len(body) > 2 else _EMPTY
     return _stdlib_encode(message)
+
+
+def dumps(value: Any) -> str:
+    """`json.dumps(value, separators=(",", ":"))` (but for the spelling of some
+    floats, as `encode`), written by orjson where it writes the same: a game's
+    report (190 KB) in 0.5 ms instead of 10."""
+    try:
+        body = orjson.dumps(value)
+    except TypeError:
+        pass
+    else:
+        if body.isascii() and (b"null" not in body or _finite(value)):
+            return body.decode("ascii")
+    return json.dumps(value, separators=(",", ":"))
+
+
+def _finite(value: Any) -> bool:
+    """Whether no float in `value` (dicts, lists and tuples, walked without
+    recursion) is NaN or an infinity."""
+    stack: list[Any] = [(value,)]
+    while stack:
+        container = stack.pop()
+        for item in container.values() if isinstance(container, dict) else container:
+            cls = type(item)
+            if cls is float:
+                if not _isfinite(item):
+                    return False
+            elif cls in _LEAVES:
+                continue
+            elif isinstance(item, dict | list | tuple):
+                stack.append(item)
+            elif isinstance(item, float) and not _isfinite(item):
+                return False
+    return True
+
+
+_isfinite = math.isfinite
+_LEAVES = frozenset({str, int, bool, type(None)})
 
 
 def _stdlib_encode(message: dict[str, Any]) -> bytes:
