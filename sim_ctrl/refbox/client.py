@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,10 +36,11 @@ def _end(done: asyncio.Future[None]) -> None:
 
 @dataclass(eq=False)
 class _Round:
-    """The clients a lockstep round still waits for; `done` when none is left."""
+    """The clients a lockstep round still waits for; `over(False)` is called
+    when none is left, `over(True)` when its time is up (clock.py)."""
 
     pending: set[Client]
-    done: asyncio.Future[None]
+    over: Callable[[bool], None]
 
 
 @dataclass(eq=False)
@@ -143,7 +145,7 @@ class Client:
         if waited_in is not None:
             waited_in.pending.discard(self)
             if not waited_in.pending:
-                _end(waited_in.done)
+                waited_in.over(False)
 
     def abort(self) -> None:
         """Close now, discarding unsent output: a graceful close would wait for a

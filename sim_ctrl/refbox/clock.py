@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from sim_ctrl.protocol import messages as msg
@@ -40,6 +41,39 @@ LAST_SYNC_SECONDS = 0.5
 CLOCK_RESOLUTION = time.get_clock_info("monotonic").resolution
 """How early the event loop may run a timer (seconds)."""
 
+# Where `Clock._advance` goes on from (`_Lockstep`).
+_INSTANT = 0  # a new game instant
+_ROUND = 1  # the next round of this instant
+_FINISH = 2  # the round's wait is over
+_YIELDED = 3  # the event loop ran once: on to the next instant
+_NEXT = 4  # on to the next instant
+
+
+@dataclass(eq=False)
+class _Lockstep:
+    """Where the lockstep game stands between two calls of `Clock._advance`."""
+
+    over: asyncio.Future[None]
+    """Done when the game is over (or `_advance` raised)."""
+    yield_at: float
+    """Event-loop time after which the game lets the loop run (YIELD_SECONDS)."""
+    rounds: int = 0
+    """Rounds at this instant so far."""
+    waited: bool = False
+    """Whether a round of this instant waited for somebody."""
+    due: list[Client] = field(default_factory=list)
+    """The running round's clients due to sync."""
+    waiting: list[Client] = field(default_factory=list)
+    """Those of them waited for (not unresponsive, clock left)."""
+    pending: set[Client] = field(default_factory=set)
+    """Those waited for in the current stage of the round."""
+    teams: set[Team | None] = field(default_factory=set)
+    """Their teams (whose clocks the stage charges)."""
+    started: float = 0.0
+    """Event-loop time the round's wait began."""
+    round_start: float = 0.0
+    """Event-loop time the current stage began."""
+
 
 class Clock:
     """The game's time, lockstep or realtime (mixed into RefboxServer)."""
@@ -56,6 +90,8 @@ class Clock:
         _round: _Round | None
         _round_deadline: float
         _round_timer: asyncio.TimerHandle | None
+        _lockstep: _Lockstep | None
+        _reading: bool
 
         def _tell_controllers(self) -> None: ...
         def _drop(self, client: Client) -> None: ...
@@ -63,30 +99,92 @@ class Clock:
         def _handle_safely(self, team: Team, request: dict[str, Any]) -> dict[str, Any] | None: ...
 
     async def _run_lockstep(self) -> None:
-        game = self.game
+        """Play the game in lockstep: `_advance` runs it on whenever it can (here
+        first, then from the callback that completes a round: the sync that reads
+        last, the round's timer) until it is over."""
         assert self._loop is not None
         loop = self._loop
-        yield_at = loop.time() + YIELD_SECONDS
-        while game.phase is not GamePhase.POST_GAME:
-            waited = False
-            for _ in range(game.config.max_rounds_per_instant):
-                due = self._flush(wait=True)
-                if not due:
-                    break
-                waited = await self._await_syncs(due) or waited
-                self._apply_deferred()
-                game.engine.run_due()
-            if waited:
-                yield_at = loop.time() + YIELD_SECONDS
-            elif loop.time() >= yield_at or self._may_join():
-                # Nothing awaited, so nothing let the event loop run: let it accept
-                # late connections and read what clients sent. Once every team is
-                # there, not at each such instant: they are many (all agents asleep),
-                # and a loop iteration is not free.
-                await asyncio.sleep(0)
-                yield_at = loop.time() + YIELD_SECONDS
-            if not game.engine.run_instant():
-                break
+        state = _Lockstep(loop.create_future(), loop.time() + YIELD_SECONDS)
+        self._lockstep = state
+        try:
+            self._advance(_INSTANT)
+            await state.over
+        finally:
+            self._lockstep = None
+            if self._round is not None and self._round.over == self._round_ended:
+                self._drop_round()
+
+    def _advance(self, stage: int) -> None:
+        """Run the lockstep game on from `stage` until it must wait: for the syncs
+        of a round (`_wait_stage`), or for one pass of the event loop (`call_soon`);
+        when it is over, or anything raised, `_run_lockstep` gets to know."""
+        state = self._lockstep
+        if state is None or state.over.done():
+            return
+        try:
+            if self._run_on(state, stage):
+                state.over.set_result(None)
+        except Exception as error:  # a bug: the game's task raises it, as it always did
+            if not state.over.done():
+                state.over.set_exception(error)
+
+    def _run_on(self, state: _Lockstep, stage: int) -> bool:
+        """`_advance`'s loop: each game instant sends every team its news and a
+        step, waits for the syncs of the clients due and applies the step's
+        requests, up to max_rounds_per_instant rounds, then moves on to the next
+        instant. Return True when the game is over, False when it waits."""
+        game = self.game
+        loop = self._loop
+        assert loop is not None
+        max_rounds = game.config.max_rounds_per_instant
+        while True:
+            if stage == _INSTANT:
+                if game.phase is GamePhase.POST_GAME:
+                    return True
+                state.rounds, state.waited = 0, False
+                stage = _ROUND
+            if stage == _FINISH:
+                self._finish_round(state)
+                state.rounds += 1
+                stage = _ROUND
+            if stage == _ROUND:
+                due = self._flush(wait=True) if state.rounds < max_rounds else []
+                if due:
+                    state.due = due
+                    waiting = [
+                        c
+                        for c in due
+                        if not c.closed and not c.unresponsive and self._clock_left(c.team) > 0
+                    ]
+                    state.waiting = waiting
+                    if waiting:
+                        state.waited = True
+                        pending = {c for c in waiting if c.awaiting_sync}
+                        if not pending:  # all synced already: still let the loop run
+                            loop.call_soon(self._advance, _FINISH)
+                            return False
+                        state.started = loop.time()
+                        if self._wait_stage(state, pending, state.started):
+                            return False
+                    stage = _FINISH
+                    continue
+                if state.waited:
+                    state.yield_at = loop.time() + YIELD_SECONDS
+                elif loop.time() >= state.yield_at or self._may_join():
+                    # Nothing awaited, so nothing let the event loop run: let it accept
+                    # late connections and read what clients sent. Once every team is
+                    # there, not at each such instant: they are many (all agents asleep),
+                    # and a loop iteration is not free.
+                    loop.call_soon(self._advance, _YIELDED)
+                    return False
+                stage = _NEXT
+            if stage == _YIELDED:
+                state.yield_at = loop.time() + YIELD_SECONDS
+                stage = _NEXT
+            if stage == _NEXT:
+                if not game.engine.run_instant():
+                    return True
+                stage = _INSTANT
 
     def _may_join(self) -> bool:
         """Whether a team has no open client or a connection awaits its hello:
@@ -99,35 +197,88 @@ class Clock:
                 present.add(client.team)
         return any(team not in present for team in self.game.teams)
 
-    async def _await_syncs(self, due: list[Client]) -> bool:
-        """Wait up to step_timeout for the due clients that are not unresponsive;
-        count a skipped step for each due client that did not sync. Return
-        whether anybody was waited for."""
-        waiting = [
-            c for c in due if not c.closed and not c.unresponsive and self._clock_left(c.team) > 0
-        ]
-        pending = {c for c in waiting if c.awaiting_sync}
-        if pending:
-            await self._wait_on_clocks(pending)
-        elif waiting:
-            await asyncio.sleep(0)  # all synced already: still let the loop run
-        for client in due:
+    def _finish_round(self, state: _Lockstep) -> None:
+        """The round's wait is over: count a skipped step for each due client that
+        did not sync (a missed one for those waited for), apply the step's
+        requests and run what they made due."""
+        for client in state.due:
             if client.awaiting_sync and not client.closed:
                 client.awaiting_sync = False
                 client.skipped_steps += 1
-                if client in waiting:
+                if client in state.waiting:
                     self._missed(client)
-        return bool(waiting)
+        state.due = state.waiting = []
+        self._apply_deferred()
+        self.game.engine.run_due()
 
-    async def _wait_round(self, pending: set[Client], seconds: float) -> None:
-        """Wait until every client in `pending` synced (or closed), at most `seconds`.
-        One future per round, not a task per client, and no timer of its own: rounds
-        are many and short, so one timer (`_round_timer`) serves them all, moved on
-        to the running round's deadline whenever it goes off before it."""
+    def _wait_stage(self, state: _Lockstep, pending: set[Client], round_start: float) -> bool:
+        """Wait for the pending clients, at most what is left of step_timeout since
+        the round began and at most what is left on each team's chess clock.
+        Return False when nothing is left to wait (the round is over)."""
+        teams = {c.team for c in pending}
+        limit = self.settings.step_timeout - (round_start - state.started)
+        for team in teams:
+            limit = min(limit, self._clock_left(team))
+        if limit <= 0:
+            return False
+        state.pending, state.teams, state.round_start = pending, teams, round_start
+        self._arm_round(_Round(set(pending), self._round_ended), limit)
+        return True
+
+    def _round_ended(self, expired: bool) -> None:
+        """`_Round.over` of a lockstep round: its clients synced (or are gone), or
+        its time is up. A timer goes on with the game at once; a sync read from a
+        connection once the connection's lines are all handled
+        (`_input_done`); anything else (a connection closing) in the next pass."""
+        if expired:
+            self._round_over()
+        elif not self._reading:
+            assert self._loop is not None
+            self._loop.call_soon(self._input_done)
+
+    def _input_done(self) -> None:
+        """A connection's lines are handled: if they completed the round, go on."""
+        round_ = self._round
+        if round_ is not None and not round_.pending and round_.over == self._round_ended:
+            self._round_over()
+
+    def _round_over(self) -> None:
+        """Charge each team the time until its last client synced (a team whose
+        clock ran out is not waited for again: it plays on at whatever speed it
+        answers); wait the rest of the step timeout for the other teams' clients
+        still pending (with two teams, two stages at most), or finish the round."""
+        state = self._lockstep
+        self._drop_round()
+        if state is None or state.over.done():
+            return
         loop = self._loop
         assert loop is not None
-        round_ = _Round(pending, loop.create_future())
-        for client in pending:
+        now = loop.time()
+        pending, round_start = state.pending, state.round_start
+        for team in state.teams:
+            finished = 0.0
+            for c in pending:
+                if c.team is team:
+                    if c.awaiting_sync and not c.closed:
+                        finished = now
+                        break
+                    finished = max(finished, c.synced_at)
+            self._charge(team, max(0.0, min(finished, now) - round_start))
+        pending = {
+            c for c in pending if c.awaiting_sync and not c.closed and self._clock_left(c.team) > 0
+        }
+        if pending and self._wait_stage(state, pending, now):
+            return
+        state.pending = set()
+        self._advance(_FINISH)
+
+    def _arm_round(self, round_: _Round, seconds: float) -> None:
+        """Wait for the clients of `round_`, at most `seconds`. No timer of its own:
+        rounds are many and short, so one timer (`_round_timer`) serves them all,
+        moved on to the running round's deadline whenever it goes off before it."""
+        loop = self._loop
+        assert loop is not None
+        for client in round_.pending:
             client.waited_in = round_
         deadline = loop.time() + seconds
         self._round, self._round_deadline = round_, deadline
@@ -136,12 +287,24 @@ class Clock:
             if timer is not None:
                 timer.cancel()
             self._round_timer = loop.call_at(deadline, self._round_timeout)
-        try:
-            await round_.done
-        finally:
-            self._round = None
+
+    def _drop_round(self) -> None:
+        """The running round is over: nobody is waited in it any more."""
+        round_, self._round = self._round, None
+        if round_ is not None:
             for client in round_.pending:
                 client.waited_in = None
+
+    async def _wait_round(self, pending: set[Client], seconds: float) -> None:
+        """Wait until every client in `pending` synced (or closed), at most `seconds`."""
+        loop = self._loop
+        assert loop is not None
+        done: asyncio.Future[None] = loop.create_future()
+        self._arm_round(_Round(set(pending), lambda expired: _end(done)), seconds)
+        try:
+            await done
+        finally:
+            self._drop_round()
 
     def _round_timeout(self) -> None:
         """The round timer went off: end the running round if its deadline came
@@ -152,7 +315,7 @@ class Clock:
         if self._round is None:
             return
         if loop.time() + CLOCK_RESOLUTION >= self._round_deadline:
-            _end(self._round.done)
+            self._round.over(True)
         else:
             self._round_timer = loop.call_at(self._round_deadline, self._round_timeout)
 
@@ -176,40 +339,6 @@ class Clock:
         if team is None:
             return 0.0
         return self.settings.wait_budget - self._clock_used.get(team, 0.0)
-
-    async def _wait_on_clocks(self, pending: set[Client]) -> None:
-        """Wait for the pending clients, at most step_timeout and at most what is
-        left on each team's chess clock; charge each team the time until its last
-        client synced. A team whose clock runs out is not waited for again (it
-        plays on at whatever speed it answers); the others are waited for the rest
-        of the step timeout (with two teams, two rounds at most)."""
-        loop = self._loop
-        assert loop is not None
-        started = round_start = loop.time()
-        while pending:
-            teams = {c.team for c in pending}
-            limit = self.settings.step_timeout - (round_start - started)
-            for team in teams:
-                limit = min(limit, self._clock_left(team))
-            if limit <= 0:
-                return
-            await self._wait_round(set(pending), limit)
-            now = loop.time()
-            for team in teams:
-                finished = 0.0
-                for c in pending:
-                    if c.team is team:
-                        if c.awaiting_sync and not c.closed:
-                            finished = now
-                            break
-                        finished = max(finished, c.synced_at)
-                self._charge(team, max(0.0, min(finished, now) - round_start))
-            pending = {
-                c
-                for c in pending
-                if c.awaiting_sync and not c.closed and self._clock_left(c.team) > 0
-            }
-            round_start = now
 
     def _charge(self, team: Team | None, seconds: float) -> None:
         if team is None:

@@ -2,8 +2,9 @@
 
 `Connection.buffer_updated` splits the bytes into lines (`LineBuffer`, which
 refuses over-long ones) and hands each line to the server at once, in the
-same event-loop pass: no reader task, no future per read. A lockstep round
-thus costs one pass to read a client's sync and one to run the next round.
+same event-loop pass: no reader task, no future per read. When the lines
+complete a lockstep round (the last sync it waited for), the game goes on
+from here (`RefboxServer._input_done`): a round costs one event-loop pass.
 What the stream reader did in its task is done here with the transport's own
 flow control:
 
@@ -105,6 +106,19 @@ class Connection(asyncio.BufferedProtocol):
 
     # -- lines -------------------------------------------------------------------
     def _handle(self, items: list[bytes | WireError], start: int, throttle_first: bool) -> None:
+        """Hand items[start:] to the server (`_handle_items`); then, if their sync
+        completed a lockstep round, the game goes on at once (`_input_done`)."""
+        server = self.server
+        server._reading = True
+        try:
+            self._handle_items(items, start, throttle_first)
+        finally:
+            server._reading = False
+        server._input_done()
+
+    def _handle_items(
+        self, items: list[bytes | WireError], start: int, throttle_first: bool
+    ) -> None:
         """Hand items[start:] to the server, one by one; stop at a throttled hello
         (the rest waits for it) or when the client closed; then write the answers."""
         client = self.client

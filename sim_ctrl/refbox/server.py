@@ -50,7 +50,7 @@ from sim_ctrl.protocol.sleep import parse_news_machines, parse_not_news
 from sim_ctrl.protocol.vocabulary import AgentStatus, GamePhase, Team, machine_names
 from sim_ctrl.protocol.wire import WireError, decode, encode
 from sim_ctrl.refbox.client import Client, _Round
-from sim_ctrl.refbox.clock import Clock
+from sim_ctrl.refbox.clock import Clock, _Lockstep
 from sim_ctrl.refbox.connection import Connection
 from sim_ctrl.refbox.guard import AcceptErrors, HelloThrottle, TokenBucket
 from sim_ctrl.refbox.hello import PENDING_GRACE, Hello
@@ -136,6 +136,10 @@ class RefboxServer(Clock, Hello):
         """The lockstep round being waited for (clock.py `_wait_round`)."""
         self._round_deadline = 0.0
         self._round_timer: asyncio.TimerHandle | None = None
+        self._lockstep: _Lockstep | None = None
+        """Where the lockstep game stands (clock.py `_advance`), while it runs."""
+        self._reading = False
+        """A connection's lines are being handled (connection.py `_handle`)."""
         self._state_told: tuple[int, str, int] | None = None
 
     @staticmethod
