@@ -424,6 +424,11 @@ def main() -> int:
             f"(medians of the game's wall time): ratio {ratio:.2f} placed, "
             f"{walls[False] / statistics.median(local):.2f} unplaced (goal <= {GOAL_TCP_RATIO})"
         )
+        pairs = [a.wall / b.wall for a, b in zip(tcp[True], tcp[False], strict=True)]
+        print(
+            f"   placed / unplaced wall time, seed by seed (each played both ways, in turn): "
+            f"median {statistics.median(pairs):.2f} (min {min(pairs):.2f}, max {max(pairs):.2f})"
+        )
         if len(placer().cpus) < 2:
             print("   (this process may use one CPU only: placed and unplaced are the same)")
         print(

@@ -249,11 +249,11 @@ def run_sim_jobs(
         typer.Option(
             envvar=ENV_CPU_PLACEMENT,
             metavar="[auto|off]",
-            help="auto: run all processes of a lockstep game on one CPU (the fastest: "
-            "its rounds run in turns, and a message to another CPU wakes it up), this "
-            "run's games spread over the CPUs it may use; realtime games are not placed. "
-            "off: leave it to the OS, e.g. when two runners share a machine (or give each "
-            "its own CPUs with taskset). Local and docker backends.",
+            help="auto: run all processes of a lockstep game on one CPU (its rounds run "
+            "in turns, and on two CPUs every message wakes the other one up), this run's "
+            "games spread over the CPUs it may use; realtime games are not placed. off: "
+            "leave it to the OS: when two runners or other heavy work share the machine "
+            "(or give each runner its own CPUs with taskset). Local and docker backends.",
         ),
     ] = CPU_PLACEMENT,
     progress: Annotated[bool, typer.Option(help="Show the progress line on stderr.")] = True,

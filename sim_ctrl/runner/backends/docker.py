@@ -36,6 +36,9 @@ only decides how to start, watch and stop them:
   container; team containers run as user 10001 with a read-only root
   filesystem (a small tmpfs at /tmp), no capabilities, no new privileges
   and a pids limit;
+- a lockstep game's containers get `cpuset_cpus` for the one CPU
+  `sim_ctrl.runner.placement` chooses, when the engine has as many CPUs as
+  this machine (else, or when it refuses the cpuset, none: said once);
 - names are `<namespace>-<store>-<pod>[-<container>]` (networks
   `<namespace>-<store>-<colour>`), `<store>` the first 8 hex digits of the
   store digest, so two job stores with the same tournament names share an

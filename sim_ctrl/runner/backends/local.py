@@ -33,6 +33,11 @@ exec'd, with the same argv, environment, working directory, log file,
 session and exit status; anything else is exec'd, and so is everything when
 the fork server cannot start or `SIM_CTRL_FORK_SERVER=0`.
 
+The processes of a lockstep game all run on one CPU of the runner's
+(`sim_ctrl.runner.placement`; `cpu_placement="off"` leaves it to the OS):
+an exec'd process gets the affinity before exec, a forked one from the fork
+server before it runs any code, and what they start inherits it.
+
 A killed runner leaves nothing behind (`sim_ctrl.lifeline`): each process
 gets a parent-death signal (a forked one from the fork server, which gets
 one from the runner), and rcll-refbox, run-game and rcll-agent also
