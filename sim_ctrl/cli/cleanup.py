@@ -37,7 +37,7 @@ def cleanup(
     from sim_ctrl.runner.cleanup import cleanup_leftovers
     from sim_ctrl.store.base import open_store
 
-    factory = make_backend_factory(backend, None)
+    factory = make_backend_factory(backend, None, cpu_placement="off")  # it starts no game
     try:
         store = open_store(resolve_db(db), create=False)
     except PermanentError as error:
