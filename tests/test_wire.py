@@ -256,3 +256,55 @@ def test_encode_writes_what_the_stdlib_writes(message: dict[str, object]) -> Non
     data = encode(message)
     assert data.endswith(b"\n") and data.count(b"\n") == 1
     assert json.dumps(json.loads(data)) == json.dumps(json.loads(reference))
+
+
+# ---- decode_lines: a round at once, the answers of decode line by line -------------
+def _line_by_line(data: bytes) -> tuple[str, object]:
+    try:
+        return ("messages", [decode(line.rstrip(b"\r")) for line in data.split(b"\n")[:-1]])
+    except WireError as error:
+        return ("error", (error.code, error.message, error.request_id))
+
+
+def _at_once(data: bytes) -> tuple[str, object]:
+    try:
+        return ("messages", wire.decode_lines(data))
+    except WireError as error:
+        return ("error", (error.code, error.message, error.request_id))
+
+
+message_lines = (
+    st.fixed_dictionaries(
+        {
+            "method": st.sampled_from(["step", "game_state"]),
+            "params": st.dictionaries(st.text(max_size=4), json_values, max_size=3),
+        },
+        optional={
+            "id": st.none()
+            | st.integers(-(2**60), 2**60)
+            | st.text(max_size=300)
+            | st.floats(allow_nan=True),
+            "jsonrpc": st.sampled_from(["2.0", "1.0", 2.0]),
+        },
+    ).map(lambda d: json.dumps(d).encode())
+    | st.integers(30, 40).map(lambda depth: b"[" * depth + b"]" * depth)
+    | st.integers(30, 40).map(lambda depth: b'{"a":' * depth + b"1" + b"}" * depth)
+    | st.binary(max_size=30).map(lambda b: b.replace(b"\n", b""))
+    | st.sampled_from([b"", b" ", b'{"method":"x"}\r', b'{"n":12345678901234567890}', b"[1]"])
+)
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.lists(message_lines, min_size=1, max_size=6))
+def test_decode_lines_answers_what_decode_answers_line_by_line(lines: list[bytes]) -> None:
+    data = b"\n".join(lines) + b"\n"
+    assert json.dumps(_at_once(data)) == json.dumps(_line_by_line(data))
+
+
+def test_decode_lines_reads_a_round_as_the_refbox_writes_it() -> None:
+    messages = [
+        msg.result(3, {"id": 14}),
+        msg.notification("game_state", {"game_time": 12.5, "phase": "PRODUCTION"}),
+        msg.notification("step", {"game_time": 12.5}),
+    ]
+    assert wire.decode_lines(b"".join(encode(m) for m in messages)) == messages

@@ -27,7 +27,7 @@ from typing import Any
 
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
-from sim_ctrl.protocol.wire import decode, encode
+from sim_ctrl.protocol.wire import decode, decode_lines, encode
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +87,10 @@ class Connection:
         """Send several messages with one write."""
         self._socket.sendall(b"".join(encode(message) for message in messages))
 
+    def send_lines(self, data: bytes) -> None:
+        """Send whole encoded lines (`encode`'s) with one write."""
+        self._socket.sendall(data)
+
     def receive(self, timeout: float | None = None) -> dict[str, Any] | None:
         """The next message (a backlog first); None when the refbox closed.
 
@@ -120,7 +124,7 @@ class Connection:
                 data = bytes(self._buffer[: end + 1])
                 del self._buffer[: end + 1]
                 self._scanned = 0
-                return [decode(line.rstrip(b"\r")) for line in data.split(b"\n")[:-1]]
+                return decode_lines(data)
             self._scanned = len(self._buffer)
             if self._closed_by_peer:
                 line = bytes(self._buffer)
@@ -130,6 +134,8 @@ class Connection:
             chunk = self._socket.recv(RECEIVE_BYTES)
             if not chunk:
                 self._closed_by_peer = True
+            elif not self._buffer and chunk.endswith(b"\n"):
+                return decode_lines(chunk)  # the usual round: whole lines in one read
             self._buffer += chunk
 
     def _readline(self, timeout: float | None = None) -> bytes:
@@ -223,17 +229,51 @@ def sync_params(agent: Agent) -> dict[str, Any]:
     (`Agent.sleep_until`): `{"sleep_until": T}`, "news" for no time limit,
     and what does not wake it meanwhile (`Agent.not_news`): `"not_news": [...]`,
     `"news_machines": [...]` (`Agent.news_machines`)."""
+    return _sync_params(*_asked(agent))
+
+
+_Asked = tuple[float, tuple[str, ...], tuple[str, ...] | None]
+"""An agent's answers after a step: sleep_until, then (only while it sleeps)
+not_news and news_machines, sorted."""
+
+
+def _asked(agent: Agent) -> _Asked:
     until = float(agent.sleep_until())
+    if until <= 0.0:
+        return (until, (), None)
+    kinds = tuple(sorted(agent.not_news()))
+    machines = agent.news_machines()
+    return (until, kinds, None if machines is None else tuple(sorted(machines)))
+
+
+def _sync_params(
+    until: float, kinds: tuple[str, ...], machines: tuple[str, ...] | None
+) -> dict[str, Any]:
     if until <= 0.0:
         return {}
     params: dict[str, Any] = {"sleep_until": "news" if math.isinf(until) else until}
-    kinds = agent.not_news()
     if kinds:
-        params["not_news"] = sorted(kinds)
-    machines = agent.news_machines()
+        params["not_news"] = list(kinds)
     if machines is not None:
-        params["news_machines"] = sorted(machines)
+        params["news_machines"] = list(machines)
     return params
+
+
+class _SyncLine:
+    """The encoded `sync` after a step (`sync_params`), encoded anew only when
+    the agent's answers changed: most steps repeat the last ones ("news", the
+    same kinds and machines)."""
+
+    def __init__(self) -> None:
+        self._asked: _Asked | None = None
+        self._line = b""
+
+    def __call__(self, agent: Agent) -> bytes:
+        asked = _asked(agent)
+        if asked != self._asked:
+            self._line = encode(msg.request(msg.SYNC, _sync_params(*asked)))
+            self._asked = asked
+        return self._line
 
 
 def run_agent(
@@ -271,6 +311,7 @@ def run_agent(
 def _play(agent: Agent, connection: Connection, summary: RunSummary) -> None:
     """Step `agent` at each `step` of the refbox until the connection ends."""
     pending: list[dict[str, Any]] = []
+    sync_line = _SyncLine()
     while True:
         try:
             messages = connection.receive_all()
@@ -286,9 +327,12 @@ def _play(agent: Agent, connection: Connection, summary: RunSummary) -> None:
                 summary.last_game_time = now
                 requests = agent.step(now, pending)
                 pending = []
+                line = sync_line(agent)
                 try:
                     # The step's requests and its sync in one write (one system call).
-                    connection.send_all([*requests, msg.request(msg.SYNC, sync_params(agent))])
+                    connection.send_lines(
+                        b"".join([*map(encode, requests), line]) if requests else line
+                    )
                 except OSError:
                     return
                 summary.requests += len(requests)

@@ -165,6 +165,38 @@ def decode(line: bytes) -> dict[str, Any]:
     return message
 
 
+def decode_lines(data: bytes) -> list[dict[str, Any]]:
+    """Every line of `data`, whole lines each ending with a newline, decoded:
+    exactly `[decode(line.rstrip(b"\r")) for line in data.split(b"\n")[:-1]]`,
+    messages or the first line's WireError, with less work per line for what
+    the refbox writes (no carriage return, no number of 19 digits or more,
+    ids in range, version "2.0"): the client SDK reads a lockstep round, four
+    or five lines, with one call.
+    """
+    lines = data.split(b"\n")
+    lines.pop()
+    if b"\r" not in data and _LONG_RUN not in data.translate(_DIGITS):
+        loads = orjson.loads
+        try:
+            messages = [loads(line) for line in lines]
+        except orjson.JSONDecodeError:
+            pass  # the stdlib's answer, below
+        else:
+            deep = data.count(b"[") + data.count(b"{") > MAX_DEPTH
+            valid_id = msg.valid_id
+            for message, line in zip(messages, lines, strict=True):
+                if (
+                    type(message) is not dict
+                    or (deep and line.count(b"[") + line.count(b"{") > MAX_DEPTH)
+                    or ("id" in message and not valid_id(message["id"]))
+                    or message.pop("jsonrpc", "2.0") != "2.0"
+                ):
+                    break  # decode says what is wrong, below
+            else:
+                return messages
+    return [decode(line.rstrip(b"\r")) for line in lines]
+
+
 def _stdlib_decode(line: bytes) -> Any:
     try:
         return json.loads(line.decode("utf-8"))
