@@ -211,6 +211,12 @@ class Books:
     """Bumped on every change an idle robot might want to react to."""
     _next_id: int = 1
     _estimates: dict[tuple[Any, ...], float] = field(default_factory=dict)
+    _chains: dict[tuple[Any, ...], tuple[Step, ...] | None] = field(default_factory=dict)
+    """`_chain` by (ring colours, cap colour, gate) of an order, for `_chains_layout`
+    (the steps are shared by the jobs made of them: nothing changes a Step)."""
+    _chains_layout: tuple[Any, ...] = ()
+    _chains_for: tuple[Any, Any] = (None, None)
+    """The World.machines and ring_requirements `_chains_layout` was read from."""
 
     @classmethod
     def from_hello(cls, hello: dict[str, Any]) -> Books:
@@ -256,6 +262,31 @@ class Books:
     # ---- jobs -------------------------------------------------------------------
     def new_job(self, order: Order, world: World) -> Job | None:
         """The production chain for `order` (docs/rules.md §4), or None if unknown parts."""
+        if world.machines is not self._chains_for[0] or (
+            world.ring_requirements is not self._chains_for[1]
+        ):
+            # Each order's chain depends on the ring stations' colours and the ring
+            # requirements only: made again when an info replaced either.
+            layout = (
+                tuple(
+                    machine.ring_colors if machine is not None else None
+                    for machine in map(world.machines.get, self.ring_stations)
+                ),
+                tuple(world.ring_requirements.items()),
+            )
+            if layout != self._chains_layout:
+                self._chains.clear()
+                self._chains_layout = layout
+            self._chains_for = (world.machines, world.ring_requirements)
+        key = (order.ring_colors, order.cap_color, order.delivery_gate)
+        if key in self._chains:
+            steps = self._chains[key]
+        else:
+            steps = self._chains[key] = self._chain(order, world)
+        return None if steps is None else Job(self._next_id, order, list(steps))
+
+    def _chain(self, order: Order, world: World) -> tuple[Step, ...] | None:
+        """The steps of `order`'s product after the base, or None if unknown parts."""
         steps: list[Step] = []
         for color in order.ring_colors:
             rs = next(
@@ -275,8 +306,7 @@ class Books:
             return None
         steps.append(Step("cap", cs, {"operation": "MOUNT_CAP"}))
         steps.append(Step("deliver", self.ds, {"gate": order.delivery_gate}))
-        job = Job(self._next_id, order, steps)
-        return job
+        return tuple(steps)
 
     def add_job(self, job: Job, now: float) -> None:
         log.debug("%.0f job %d: order %d (%s) started", now, job.id, job.order.id, job.complexity)
@@ -298,10 +328,18 @@ class Books:
 
     def reserved(self, order_id: int, now: float) -> int:
         """Products of ours on the way for an order: in progress or being delivered."""
-        self.delivering = [(o, t) for o, t in self.delivering if now - t <= self.timing.ds_max + 2]
-        return sum(1 for job in self.jobs if job.order.id == order_id) + sum(
-            1 for o, _ in self.delivering if o == order_id
-        )
+        limit = self.timing.ds_max + 2
+        delivering = self.delivering
+        if any(now - t > limit for _, t in delivering):
+            delivering = self.delivering = [(o, t) for o, t in delivering if now - t <= limit]
+        count = 0
+        for job in self.jobs:
+            if job.order.id == order_id:
+                count += 1
+        for o, _ in delivering:
+            if o == order_id:
+                count += 1
+        return count
 
     def piece_put(self, job: Job, machine: str, step: Step, now: float) -> None:
         """The job's piece went into `machine` for `step`."""

@@ -128,4 +128,10 @@ def short_repr(value: Any) -> str:
 
 def is_number(value: Any) -> bool:
     """A finite JSON number (not a bool, NaN or infinity)."""
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return type(value) is int or (
+        isinstance(value, _NUMBER_TYPES) and not isinstance(value, bool) and math.isfinite(value)
+    )
+
+
+_NUMBER_TYPES = (int, float)
+"""For isinstance: a tuple, not `int | float`, which makes a union object per call."""

@@ -118,12 +118,14 @@ class World:
     skills: dict[str, SkillUpdate] = field(default_factory=dict)
     responses: dict[Any, Message] = field(default_factory=dict)
     beacons: dict[str, Message] = field(default_factory=dict)
-    _seen: dict[tuple[str, str], tuple[Message, Any]] = field(
-        default_factory=dict, repr=False, compare=False
+    _seen: dict[str, dict[str, tuple[Message, Any]]] = field(
+        default_factory=lambda: {msg.MACHINE_INFO: {}, msg.ROBOT_INFO: {}},
+        repr=False,
+        compare=False,
     )
-    """The last machine_info / robot_info entry of each machine and robot and the
-    record made of it: an entry that did not change keeps its record (most of a
-    game's infos change one entry of many)."""
+    """Per kind (machine_info, robot_info), the last entry of each machine and
+    robot by name and the record made of it: an entry that did not change keeps
+    its record (most of a game's infos change one entry of many)."""
 
     @property
     def color(self) -> str:
@@ -161,10 +163,9 @@ class World:
                 self.points = (params["points_cyan"], params["points_magenta"])
                 self.time = max(self.time, float(params["game_time"]))
             elif method == msg.MACHINE_INFO:
-                self.machines = {
-                    m["name"]: self._record(msg.MACHINE_INFO, m, Machine.from_message)
-                    for m in params["machines"]
-                }
+                self.machines = _records(
+                    self._seen[msg.MACHINE_INFO], params["machines"], Machine.from_message
+                )
             elif method == msg.ORDER_INFO:
                 self.orders = {o["id"]: Order.from_message(o) for o in params["orders"]}
             elif method == msg.RING_INFO:
@@ -172,10 +173,9 @@ class World:
                     ring["ring_color"]: ring["raw_material"] for ring in params["rings"]
                 }
             elif method == msg.ROBOT_INFO:
-                self.robots = {
-                    r["name"]: self._record(msg.ROBOT_INFO, r, Robot.from_message)
-                    for r in params["robots"]
-                }
+                self.robots = _records(
+                    self._seen[msg.ROBOT_INFO], params["robots"], Robot.from_message
+                )
             elif method == msg.SKILL_STATUS:
                 self.skills[params["robot"]] = SkillUpdate(
                     params["robot"],
@@ -187,12 +187,17 @@ class World:
             elif method == msg.BEACON:
                 self.beacons[params["robot"]] = params
 
-    def _record(self, kind: str, entry: Message, make: Callable[[Message], Any]) -> Any:
-        """The record of an info entry, made anew only when the entry changed."""
-        key = (kind, entry["name"])
-        seen = self._seen.get(key)
-        if seen is not None and seen[0] == entry:
-            return seen[1]
-        record = make(entry)
-        self._seen[key] = (entry, record)
-        return record
+
+def _records(
+    seen: dict[str, tuple[Message, Any]], entries: list[Message], make: Callable[[Message], Any]
+) -> dict[str, Any]:
+    """The records of an info's entries by name, each made anew only when its
+    entry changed since the last info (`seen`, updated)."""
+    records = {}
+    for entry in entries:
+        name = entry["name"]
+        last = seen.get(name)
+        if last is None or last[0] != entry:
+            last = seen[name] = (entry, make(entry))
+        records[name] = last[1]
+    return records

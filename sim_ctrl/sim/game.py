@@ -142,6 +142,7 @@ class Game:
                     rs_colors=self.parameters.rs_colors,
                     requirements=self.parameters.ring_requirements,
                 )
+        self._machines_of: dict[Team, list[Machine]] = {}
         self.robots: dict[str, Robot] = {}
         for team, setup in self.teams.items():
             for number in range(1, setup.robots + 1):
@@ -582,7 +583,12 @@ class Game:
 
     # ------------------------------------------------------------------
     def machines_of(self, team: Team) -> list[Machine]:
-        return [self.machines[name] for name in machine_names(team)]
+        machines = self._machines_of.get(team)
+        if machines is None:
+            machines = self._machines_of[team] = [
+                self.machines[name] for name in machine_names(team)
+            ]
+        return machines
 
     def report(self) -> dict[str, Any]:
         from sim_ctrl.sim.report import build_report

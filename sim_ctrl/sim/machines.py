@@ -71,6 +71,8 @@ class Machine:
         self.name = name
         self.team = team
         self.zone = zone
+        self._info_strings = (str(self.type), str(team), f"Z{zone}")
+        """type, team_color and zone of `info`, which never change."""
         self.rng = host.engine.stream(str(team))
         """The owning team's stream: processing durations."""
         self.state = MachineState.IDLE
@@ -88,12 +90,13 @@ class Machine:
     # ---- observation -------------------------------------------------
     def info(self) -> dict[str, Any]:
         """The machine_info entry a team sees for its own machine (rules §9.3)."""
+        kind, team, zone = self._info_strings
         return {
             "name": self.name,
-            "type": str(self.type),
-            "team_color": str(self.team),
+            "type": kind,
+            "team_color": team,
             "state": str(self.state),
-            "zone": f"Z{self.zone}",
+            "zone": zone,
         }
 
     def piece_at(self, side: MachineSide) -> Workpiece | None:
@@ -375,6 +378,7 @@ class RingStation(Machine):
     ):
         super().__init__(host, name, team, zone)
         self.colors = colors
+        self._ring_color_strings = tuple(str(color) for color in colors)
         self.requirements = requirements
         self.bases_added = 0
         self.bases_used = 0
@@ -385,7 +389,7 @@ class RingStation(Machine):
         return self.bases_added - self.bases_used
 
     def info(self) -> dict[str, Any]:
-        return {**super().info(), "ring_colors": [str(color) for color in self.colors]}
+        return {**super().info(), "ring_colors": [*self._ring_color_strings]}
 
     def _accept_prepare(self, params: dict[str, Any]) -> str:
         if params.get("ring_color") is None:

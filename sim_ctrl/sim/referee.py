@@ -52,6 +52,10 @@ class Referee:
     def __init__(self, game: Game):
         self.game = game
         self._failures_logged: set[tuple[str, str]] = set()
+        self._team_names = {team: setup.name for team, setup in game.teams.items()}
+        """The names game_state says (the teams are fixed when the game is made)."""
+        self._robots: dict[Team, list[Robot]] = {}
+        """Each team's robots in game order (for robot_info; made on first use)."""
 
     # ---- greeting -------------------------------------------------------
     def hello(self, team: Team) -> dict[str, Any]:
@@ -73,7 +77,7 @@ class Referee:
     def info(self, team: Team, method: str) -> dict[str, Any]:
         game = self.game
         if method == msg.GAME_STATE:
-            names = {t: s.name for t, s in game.teams.items()}
+            names = self._team_names
             return {
                 "game_time": round(game.now, 3),
                 "phase": str(game.phase),
@@ -92,8 +96,10 @@ class Referee:
         if method == msg.RING_INFO:
             return {"rings": game.parameters.ring_info()}
         if method == msg.ROBOT_INFO:
-            robots = [r.info() for r in game.robots.values() if r.team is team]
-            return {"team_color": str(team), "robots": robots}
+            robots = self._robots.get(team)
+            if robots is None:
+                robots = self._robots[team] = [r for r in game.robots.values() if r.team is team]
+            return {"team_color": str(team), "robots": [r.info() for r in robots]}
         raise ValueError(f"no info for {method}")
 
     # ---- requests --------------------------------------------------------

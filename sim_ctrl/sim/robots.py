@@ -98,6 +98,7 @@ class Robot:
         self.rng = host.engine.stream(str(team))
         """The team's stream: skill durations and grab/put failures."""
         self.name = f"{team.prefix}-R{number}"
+        self._team_text = str(team)
         self.node = f"{team.prefix}-ins-{number}"
         self.x, self.y = START_SPOTS[team][number - 1]
         self.yaw = math.pi / 2
@@ -113,7 +114,7 @@ class Robot:
         return {
             "name": self.name,
             "number": self.number,
-            "team_color": str(self.team),
+            "team_color": self._team_text,
             "pose": {"x": round(self.x, 3), "y": round(self.y, 3), "ori": round(self.yaw, 3)},
             "location": self.node,
             "in_field": self.in_field,

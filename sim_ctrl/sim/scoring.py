@@ -340,6 +340,10 @@ def reason_kind(reason: str) -> str:
     return reason
 
 
+_NO_SUMS: dict[str, int] = {}
+"""The sums of a team without entries (never changed)."""
+
+
 class Scoreboard:
     """The point log of one game, in insertion (= game time) order."""
 
@@ -385,18 +389,27 @@ class Scoreboard:
 
     def phase_totals(self, team: Team) -> dict[str, int]:
         """Unclipped sum per phase (report `phase-points-<team>`, rules §10.2)."""
-        entries = self.entries
-        if len(entries) < self._summed:  # entries were removed: start over
-            self._summed, self._phase_sums = 0, {}
-        for e in entries[self._summed :]:
-            sums = self._phase_sums.setdefault(e.team, {})
-            sums[e.phase] = sums.get(e.phase, 0) + e.points
-        self._summed = len(entries)
-        return dict(self._phase_sums.get(team, {}))
+        return dict(self._sums(team))
 
     def game_state_points(self, team: Team) -> int:
         """The score agents see and the game compares: each phase clipped at 0 (rules §1.6)."""
-        return sum(max(total, 0) for total in self.phase_totals(team).values())
+        points = 0
+        for total in self._sums(team).values():
+            if total > 0:
+                points += total
+        return points
+
+    def _sums(self, team: Team) -> dict[str, int]:
+        """The running sums per phase of `team` (not a copy), caught up with `entries`."""
+        entries = self.entries
+        if len(entries) != self._summed:
+            if len(entries) < self._summed:  # entries were removed: start over
+                self._summed, self._phase_sums = 0, {}
+            for e in entries[self._summed :]:
+                sums = self._phase_sums.setdefault(e.team, {})
+                sums[e.phase] = sums.get(e.phase, 0) + e.points
+            self._summed = len(entries)
+        return self._phase_sums.get(team, _NO_SUMS)
 
     def by_reason(self, team: Team) -> dict[str, int]:
         """The team's points summed per reason kind (`reason_kind`), in first-seen order."""

@@ -50,6 +50,10 @@ _IDENT_CHARS = _IDENT_START | _DIGITS
 _QUOTES = frozenset("\"'")
 _ESCAPES: Mapping[str, str] = {'"': '"', "'": "'", "\\": "\\", "n": "\n", "r": "\r", "t": "\t"}
 _ESCAPE_OF: Mapping[str, str] = {"\\": "\\\\", '"': '\\"', "\n": "\\n", "\r": "\\r", "\t": "\\t"}
+_NUMBER_TYPES = (int, float)
+"""For isinstance: a tuple, not `int | float`, which makes a union object per call."""
+_ESCAPE_TABLE = {ord(char): escaped for char, escaped in _ESCAPE_OF.items()}
+"""`_ESCAPE_OF` for str.translate (one pass in C)."""
 
 
 class SkillError(ValueError):
@@ -468,7 +472,7 @@ def _format_value(value: ArgValue) -> str:
         return str(value)
     if isinstance(value, float):
         return repr(value)  # shortest exact form; "1e-05" and "3.0" parse back
-    return '"' + "".join(_ESCAPE_OF.get(char, char) for char in value) + '"'
+    return '"' + value.translate(_ESCAPE_TABLE) + '"'
 
 
 # --- validation --------------------------------------------------------------
@@ -500,33 +504,37 @@ class _Arg:
 
     def check(self, skill: str, key: str, value: ArgValue) -> ArgValue:
         """Return the normalised value or raise naming skill, argument and what is allowed."""
-        problem = f"{skill}: argument {key!r} must be {self.describe()}, got {_describe(value)}"
+
+        def problem() -> SkillArgumentError:  # the message made only for a refusal
+            text = f"{skill}: argument {key!r} must be {self.describe()}, got {_describe(value)}"
+            return SkillArgumentError(text, skill, key)
+
         if self.kind == "boolean":
             if not isinstance(value, bool):
-                raise SkillArgumentError(problem, skill, key)
+                raise problem()
             return value
         if self.kind == "number":
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise SkillArgumentError(problem, skill, key)
+            if isinstance(value, bool) or not isinstance(value, _NUMBER_TYPES):
+                raise problem()
             try:
                 number = float(value)
             except OverflowError:  # an integer literal of hundreds of digits
-                raise SkillArgumentError(problem, skill, key) from None
+                raise problem() from None
             if self.minimum is not None and number < self.minimum:
-                raise SkillArgumentError(problem, skill, key)
+                raise problem()
             if self.maximum is not None and number > self.maximum:
-                raise SkillArgumentError(problem, skill, key)
+                raise problem()
             return number + 0.0  # turns -0.0 into 0.0
         if not isinstance(value, str):
-            raise SkillArgumentError(problem, skill, key)
+            raise problem()
         if not self.choices:
             if not value.strip():
-                raise SkillArgumentError(problem, skill, key)
+                raise problem()
             return value
         # ASCII only: "ı".upper() is "I", which would let odd spellings through.
         normalised = self.case(value) if self.case is not None and value.isascii() else value
         if normalised not in self.choices:
-            raise SkillArgumentError(problem, skill, key)
+            raise problem()
         return normalised
 
 
