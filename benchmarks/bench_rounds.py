@@ -29,7 +29,7 @@ from typing import Any
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol.agent import Agent
-from sim_ctrl.protocol.sleep import is_news
+from sim_ctrl.protocol.sleep import is_news, machines_changed
 from sim_ctrl.sim.game import Game, TeamSetup
 
 PAIRINGS = [("greedy", "greedy"), ("pddl", "idle"), ("greedy", "pddl"), ("clips", "clips")]
@@ -41,6 +41,8 @@ class Mode(Agent):
     def __init__(self, inner: Agent, mode: str, kinds: Counter[str] | None = None):
         self.inner, self.mode, self.name, self.kinds = inner, mode, inner.name, kinds
         self.until, self.kinds_asked = 0.0, frozenset[str]()
+        self.machines_asked: frozenset[str] | None = None
+        self.last_info: dict[str, Any] | None = None
 
     def setup(self, hello: dict[str, Any]) -> None:
         self.inner.setup(hello)
@@ -50,10 +52,18 @@ class Mode(Agent):
             return self.inner.step(now, messages)
         before = self._actions()
         out = self.inner.step(now, messages)
+        woke = set()
+        for message in messages:  # what slept through was not news: what woke it was
+            if message.get("method") == "machine_info":
+                if machines_changed(self.last_info, message, self.machines_asked):
+                    woke.add("machine_info")
+                self.last_info = message
+            elif is_news(message, self.kinds_asked):
+                woke.add(kind(message))
         if now >= self.until:
             cause = "clock" if self.until > 0.0 else "awake"
-        else:  # held messages were not news: what woke it is in this round
-            cause = " ".join(sorted({kind(m) for m in messages if is_news(m, self.kinds_asked)}))
+        else:
+            cause = " ".join(sorted(woke))
         effect = "sent" if out else "actions" if self._actions() != before else "nothing"
         self.kinds[f"{effect:<8} {cause}"] += 1
         return out
@@ -73,7 +83,9 @@ class Mode(Agent):
         return kinds
 
     def news_machines(self) -> Any:
-        return self.inner.news_machines() if self.mode == "now" else None
+        machines = self.inner.news_machines() if self.mode == "now" else None
+        self.machines_asked = None if machines is None else frozenset(machines)
+        return machines
 
 
 def kind(message: dict[str, Any]) -> str:

@@ -25,6 +25,7 @@ from refbox_helpers import (
 from scripted import Awake
 
 from sim_ctrl.agents import make_agent
+from sim_ctrl.agents.clips.robot import TEAM_MESSAGE, ClipsRobot
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.client import sync_params
@@ -517,3 +518,31 @@ def machine_info_of(game: Game, states: dict[str, str] | None = None) -> dict[st
     for entry in info["machines"]:
         entry["state"] = (states or {}).get(entry["name"], entry["state"])
     return msg.notification(msg.MACHINE_INFO, info)
+
+
+def test_a_clips_robot_hears_a_teammate_after_the_machine_states_it_slept_through() -> None:
+    game = Game(1, TeamSetup("A", None))
+    robot = ClipsRobot()
+    robot.setup({**game.referee.hello(Team.CYAN), "role": "robot", "robot": "C-R1"})
+    game.start()
+    robot.step(0.0, [game.game_state(Team.CYAN), machine_info_of(game)])
+    robot.board.slide["C-RS1"] = 2
+    # RS1 broke (slept through: its slide is lost), then a teammate put a base on it.
+    broke = machine_info_of(game, {"C-RS1": "BROKEN"})
+    note = msg.notification(
+        TEAM_MESSAGE, {"from": "C-R2", "message": {"kind": "slide", "rs": "C-RS1", "bases": 1}}
+    )
+    robot.step(40.0, [broke, game.game_state(Team.CYAN), note])
+    assert robot.board.slide["C-RS1"] == 1  # in the order it happened
+
+
+def test_the_clips_team_wakes_for_the_machines_any_robot_waits_on() -> None:
+    team = make_agent("clips")
+    team.setup(Game(1, TeamSetup("A", None)).referee.hello(Team.CYAN))
+    robots = list(team.robots.values())  # type: ignore[attr-defined]
+    answers: list[frozenset[str] | None] = [frozenset({"C-BS"}), frozenset(), frozenset({"C-DS"})]
+    for robot, machines in zip(robots, answers, strict=True):
+        robot.news_machines = lambda machines=machines: machines
+    assert team.news_machines() == {"C-BS", "C-DS"}
+    robots[1].news_machines = lambda: None
+    assert team.news_machines() is None

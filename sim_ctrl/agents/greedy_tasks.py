@@ -64,7 +64,7 @@ class GreedyTasks(TaskAgent):
     robot poses are read when a robot chooses, after news (TaskAgent.NOT_NEWS)."""
     NEWS_BY_ACTIONS = True
     """Its waits name their machines; an idle robot's wait reads the books (any
-    machine). The books take each machine_info in turn (`machines_seen`), so
+    machine). The books take each machine_info in turn (`fold`), so
     changes learnt late count the same, except for when they were seen
     (`Books.state_since`): see `news_machines`."""
 
@@ -86,10 +86,10 @@ class GreedyTasks(TaskAgent):
             if {"mps", "entry"} & set(node.get("properties", {}))
         }
 
-    def machines_seen(self) -> None:
+    def fold(self, now: float, messages: list[dict[str, Any]]) -> None:
         """Fold machine state changes into the books before any task resumes (each
-        machine_info of the rounds slept through in turn: TaskAgent.step)."""
-        super().machines_seen()
+        machine_info of the rounds slept through in turn: TaskAgent.fold)."""
+        super().fold(now, messages)
         world = self.world
         assert world is not None
         if world.running:

@@ -119,7 +119,7 @@ class TaskAgent(Agent):
     lock, a prepare or named machines, through order_info and the changes of
     other machines (`news_machines`, `not_news`), so it must not mind learning
     of them late (`Agent.news_machines`): what it keeps of machine states it
-    keeps in `machines_seen`, which sees each state in turn."""
+    keeps in `fold`, which sees each state in turn."""
 
     def __init__(self) -> None:
         self.world: World | None = None
@@ -141,13 +141,15 @@ class TaskAgent(Agent):
         """Called after a robot's task ended with an uncaught failure."""
         log.debug("%s: task failed: %s", robot, error)
 
-    def machines_seen(self) -> None:
-        """Called after each machine_info the agent gets, in turn (several come
-        in one step after it slept through them), and once per step: fold the
-        machine states into the agent's own books. The runtime forgets the
-        prepares of machines no longer PREPARED (or DOWN)."""
+    def fold(self, now: float, messages: list[Message]) -> None:
+        """Fold news into the world and the agent's own books: `step` calls it
+        for each part of its messages up to and including a machine_info, in
+        order (several after the agent slept through machine_infos), so that no
+        machine state is missed. The runtime forgets the prepares of machines no
+        longer PREPARED (or DOWN); a subclass adds what it books."""
         world = self.world
         assert world is not None
+        world.update(now, messages)
         for machine in list(self.prepared):
             if world.machine_state(machine) not in ("PREPARED", "DOWN"):
                 del self.prepared[machine]
@@ -178,16 +180,12 @@ class TaskAgent(Agent):
     def step(self, now: float, messages: list[Message]) -> list[Message]:
         world = self.world
         assert world is not None, "setup() was not called"
-        # Each machine_info of rounds slept through in turn (news_machines), so
-        # that `machines_seen` misses no state.
-        start = 0
+        start = 0  # each machine_info of rounds slept through in turn (news_machines)
         for i, message in enumerate(messages):
             if message.get("method") == msg.MACHINE_INFO and i + 1 < len(messages):
-                world.update(now, messages[start : i + 1])
+                self.fold(now, messages[start : i + 1])
                 start = i + 1
-                self.machines_seen()
-        world.update(now, messages[start:] if start else messages)
-        self.machines_seen()
+        self.fold(now, messages[start:] if start else messages)
         if world.running:
             for robot in self.robot_names:
                 self._task_advance(robot)

@@ -123,6 +123,10 @@ class ClipsRobot(TaskAgent):
     NOT_NEWS = ROUTINE_KINDS
     """Its waits read machine states, claims and the clock; the facts read only its
     own robot's pose, which changes only while it runs a skill (TaskAgent.NOT_NEWS)."""
+    NEWS_BY_ACTIONS = True
+    """Its waits name their machines (claims are team messages: news); the facts
+    are synced from the world only when the rules choose, after news; the board
+    takes each machine state in turn (`fold`)."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -223,9 +227,14 @@ class ClipsRobot(TaskAgent):
         return self.world.time
 
     def step(self, now: float, messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        self._step_no += 1
+        return super().step(now, messages)
+
+    def fold(self, now: float, messages: list[dict[str, Any]]) -> None:
+        """Teammates' messages onto the board, then the news into the world and the
+        board (TaskAgent.fold: each machine_info slept through in turn)."""
         world = self.world
         assert world is not None
-        self._step_no += 1
         for message in messages:
             if message.get("method") == TEAM_MESSAGE:
                 params = message.get("params", {})
@@ -236,10 +245,9 @@ class ClipsRobot(TaskAgent):
                         self.board.apply(int(sender.rsplit("R", 1)[1]), body)
                     except (KeyError, TypeError, ValueError):
                         log.debug("%s: unreadable team message %r", self.robot, body)
-        world.update(now, messages)
+        super().fold(now, messages)
         if world.running:
             self._observe_machines(world)
-        return super().step(now, [])
 
     def _observe_machines(self, world: World) -> None:
         for name, machine in world.machines.items():
@@ -550,6 +558,7 @@ class ClipsRobot(TaskAgent):
                 timeout=LOCK_TIMEOUT,
                 what=f"the {machine} lock",
                 wakes=math.inf,  # a teammate's release is news (sleep_until: undecided claims)
+                machines=(),
             )
 
     def _try_lock(self, resource: str) -> Generator[Any, Any, bool]:
@@ -568,6 +577,7 @@ class ClipsRobot(TaskAgent):
             timeout=CHORE_CLAIM_TIMEOUT,
             what=f"the {resource} claim",
             wakes=math.inf,  # decided by the next step, which sleep_until asks for
+            machines=(),
         )
         if self.board.holder(resource) == self.number:
             return True
@@ -591,6 +601,7 @@ class ClipsRobot(TaskAgent):
             timeout=PROCESS_TIMEOUT,
             what=f"{machine} to finish",
             wakes=math.inf,
+            machines=(machine,),
         )
         if self._state(machine) == "BROKEN":
             raise ActionFailed(f"{machine} broke with our piece")
@@ -624,6 +635,7 @@ class ClipsRobot(TaskAgent):
                 timeout=30.0,
                 what=bs,
                 wakes=math.inf,
+                machines=(bs,),
             )
             yield from self._grab(f'get_product_from{{place="{bs}", side="output"}}')
         finally:
@@ -800,7 +812,12 @@ class ClipsRobot(TaskAgent):
             begin = float(task.delivery_period_begin) - self.timing.ds_min
             if self.now < begin:
                 yield self._goto(self.paths.aside(f"{ds}-I"))
-                yield WaitUntil(lambda w: w.time >= begin, what="the delivery window", wakes=begin)
+                yield WaitUntil(
+                    lambda w: w.time >= begin,
+                    what="the delivery window",
+                    wakes=begin,
+                    machines=(),
+                )
         yield from self._lock(ds)
         try:
             yield self._goto(f"{ds}-I")

@@ -81,7 +81,12 @@ class ClipsAgent(Agent):
             if batch is None:
                 continue  # it sleeps through this round, as its robot connection would
             requests = agent.step(now, batch)
-            sleep.ask(float(agent.sleep_until()), agent.not_news())
+            machines = agent.news_machines()
+            sleep.ask(
+                float(agent.sleep_until()),
+                agent.not_news(),
+                None if machines is None else frozenset(machines),
+            )
             for request in requests:
                 if request.get("method") == TEAM_SEND:
                     note = msg.notification(
@@ -102,6 +107,16 @@ class ClipsAgent(Agent):
         """What wakes none of the robots."""
         kinds = [frozenset(robot.not_news()) for robot in self.robots.values()]
         return frozenset.intersection(*kinds) if kinds else frozenset()
+
+    def news_machines(self) -> frozenset[str] | None:
+        """The machines whose changes wake any of the robots (None: any machine)."""
+        machines: set[str] = set()
+        for robot in self.robots.values():
+            theirs = robot.news_machines()
+            if theirs is None:
+                return None
+            machines.update(theirs)
+        return frozenset(machines)
 
     def sleep_until(self) -> float:
         """The earliest of the robots' answers; 0.0 while a team message waits."""
