@@ -880,3 +880,28 @@ def test_rcll_refbox_flags_reach_the_settings(monkeypatch: pytest.MonkeyPatch) -
     refused = _refbox_cli("--team-cyan", "A", "--max-skipped-steps", "0")
     assert refused.exit_code == 2
     assert "max_skipped_steps must be at least 1" in refused.output
+
+
+def test_a_sync_says_its_sleep_again_or_anew_and_a_bad_one_is_still_refused() -> None:
+    # The refbox parses a sync's not_news and news_machines once while they stay
+    # the same; a change takes effect, a bad value is refused whatever came before.
+    with running_refbox(rules=SHORT_GAME) as box:
+        cyan = box.client(CYAN)
+        box.client(MAGENTA, autosync=True)
+        cyan.next_step()
+        inbox = next(c for c in box.server.clients if c.team is Team.CYAN).inbox
+        said = {"sleep_until": 1.0, "not_news": ["results"], "news_machines": ["C-RS1"]}
+        for _ in range(2):
+            assert "result" in cyan.call("sync", said)
+            assert inbox.not_news == {"results"} and inbox.news_machines == {"C-RS1"}
+        answer = cyan.call("sync", {**said, "not_news": ["results", "sleepy"]})
+        assert answer["error"]["code"] == msg.INVALID_PARAMS
+        answer = cyan.call("sync", {**said, "news_machines": ["M-RS1"]})
+        assert answer["error"]["code"] == msg.INVALID_PARAMS
+        assert inbox.not_news == {"results"} and inbox.news_machines == {"C-RS1"}
+        assert "result" in cyan.call("sync", {**said, "not_news": ["robot_info"]})
+        assert inbox.not_news == {"robot_info"} and inbox.news_machines == {"C-RS1"}
+        assert "result" in cyan.call("sync", {"sleep_until": 1.0})
+        assert inbox.not_news == frozenset() and inbox.news_machines is None
+        cyan.start_autosync()
+        box.join(WAIT)

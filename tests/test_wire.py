@@ -193,6 +193,18 @@ def test_a_huge_line_in_many_chunks_gives_exactly_one_error_and_bounded_memory()
     ]
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=12).map(lambda b: b.replace(b"\n", b"")), max_size=6))
+def test_whole_lines_at_once_split_as_byte_by_byte(lines: list[bytes]) -> None:
+    data = b"".join(line + b"\n" for line in lines)
+    whole, trickle = LineBuffer(max_line_bytes=8), LineBuffer(max_line_bytes=8)
+    at_once = whole.feed(memoryview(data))
+    by_byte = [item for i in range(len(data)) for item in trickle.feed(data[i : i + 1])]
+    assert [str(item) if isinstance(item, WireError) else item for item in at_once] == [
+        str(item) if isinstance(item, WireError) else item for item in by_byte
+    ]
+
+
 def test_two_too_long_lines_in_a_row_give_two_errors() -> None:
     buffer = LineBuffer(max_line_bytes=4)
     out = buffer.feed(b"aaaaaa\n")

@@ -233,6 +233,16 @@ class LineBuffer:
     def feed(self, data: bytes | memoryview) -> list[bytes | WireError]:
         """Add received bytes; return complete lines (or an error per refused line)."""
         out: list[bytes | WireError] = []
+        if not self._buffer and not self._discarding and data[-1:] == b"\n":
+            # Whole lines, nothing left over (a client's step answer): split at once.
+            for line in bytes(data).split(b"\n")[:-1]:
+                if len(line) > self.max_line_bytes:
+                    out.append(self._too_long())
+                    continue
+                line = line.rstrip(b"\r")
+                if line.strip():
+                    out.append(line)
+            return out
         self._buffer.extend(data)
         while True:
             newline = self._buffer.find(b"\n")

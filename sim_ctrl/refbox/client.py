@@ -60,6 +60,9 @@ class Client:
     inbox: Inbox = field(default_factory=Inbox)
     """What the client sleeps through (sync's sleep_until and not_news) and holds
     back for it meanwhile; each connection sleeps on its own."""
+    sleep_said: tuple[Any, Any] = (None, None)
+    """`not_news` and `news_machines` of the client's last valid sync, as it said
+    them (`inbox` holds them parsed)."""
     answers: list[dict[str, Any]] = field(default_factory=list)
     """Answers to the requests applied at the end of a lockstep step, for the
     client's next round (its inbox decides whether they wake it)."""

@@ -1,7 +1,9 @@
 """The refbox's clock: lockstep rounds with the chess clock, or realtime.
 
-In lockstep (`_run_lockstep`) each game instant sends every team its news
-and a step (`_flush`), waits for the syncs of the clients due (at most
+In lockstep (`_run_lockstep`, run on by `_advance` from the callback that
+completes a round: the last sync read, or the round's timer) each game
+instant sends every team its news and a step (`_flush`), waits for the
+syncs of the clients due (at most
 `step_timeout`, at most what is left of each team's `wait_budget`: the
 chess clock), counts the steps skipped, marks a client that skipped
 `max_skipped_steps` in a row unresponsive (and its team TIMEOUT when all its
@@ -91,6 +93,7 @@ class Clock:
         _round_deadline: float
         _round_timer: asyncio.TimerHandle | None
         _lockstep: _Lockstep | None
+        _teams_complete: bool
         _reading: bool
 
         def _tell_controllers(self) -> None: ...
@@ -187,15 +190,10 @@ class Clock:
                 stage = _INSTANT
 
     def _may_join(self) -> bool:
-        """Whether a team has no open client or a connection awaits its hello:
-        then the game must not run ahead of the clients still coming."""
-        present = set()
-        for client in self.clients:
-            if not client.closed:
-                if not client.role:
-                    return True
-                present.add(client.team)
-        return any(team not in present for team in self.game.teams)
+        """Whether a team had no open client or a connection awaited its hello at
+        the last `_flush` (nothing ran since, at this instant): then the game must
+        not run ahead of the clients still coming."""
+        return not self._teams_complete
 
     def _finish_round(self, state: _Lockstep) -> None:
         """The round's wait is over: count a skipped step for each due client that
@@ -394,8 +392,14 @@ class Clock:
 
     def _apply_deferred(self) -> None:
         """Apply the step's game-changing requests: cyan's, then magenta's."""
+        clients = self.clients
+        for client in clients:
+            if client.deferred or client.closed:
+                break
+        else:
+            return  # most steps: nothing deferred, nobody gone
         for team in self.game.teams:
-            for client in self.clients:
+            for client in clients:
                 if client.team is not team:
                     continue
                 requests, client.deferred = client.deferred, []
@@ -449,14 +453,31 @@ class Clock:
         game = self.game
         now = game.now
         step = b""
-        for team in game.teams:
-            clients = [c for c in self.clients if c.team is team and not c.closed]
-            if not any(c.answers for c in clients) and game.sleep_through_tick(
-                team, [c.inbox for c in clients]
-            ):
-                continue  # the tick alone, and all of them sleep
+        # The open clients of each team, in one pass; whether a connection awaits
+        # its hello or a team has nobody (`_may_join`).
+        by_team: dict[Team, list[Client]] = {team: [] for team in game.teams}
+        complete = True
+        for c in self.clients:
+            if not c.closed:
+                if not c.role:
+                    complete = False
+                elif c.team is not None and c.team in by_team:
+                    by_team[c.team].append(c)
+        for team, clients in by_team.items():
+            if not clients:
+                complete = False
+            answers = False
+            for c in clients:
+                if c.answers:
+                    answers = True
+                    break
+            if not answers:
+                if not game.has_news(team):
+                    continue  # most instants: nothing at all for this team
+                if game.sleep_through_tick(team, [c.inbox for c in clients]):
+                    continue  # the tick alone, and all of them sleep
             messages = game.collect_messages(team)
-            if not messages and not any(c.answers for c in clients):
+            if not messages and not answers:
                 continue
             encoded: list[bytes] | None = None
             # Encoded once for all, unless some client hears only part of it.
@@ -486,6 +507,7 @@ class Clock:
                 else:
                     for line in data:
                         client.send_encoded(line)
+        self._teams_complete = complete
         self._tell_controllers()
         return due
 

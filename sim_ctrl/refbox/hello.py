@@ -52,6 +52,7 @@ class Hello:
         _overdue: int
         _hellos: dict[Team, int]
         _started: asyncio.Event
+        _followers: int
 
         def _status(self) -> dict[str, Any]: ...
         def _teams_ready(self) -> bool: ...
@@ -135,6 +136,7 @@ class Hello:
             client.role = role
             self._said_hello(client)
             client.follow = params.get("follow", True) is not False
+            self._followers += client.follow
             client.send(msg.result(request_id, self._status()))
             return None
         if not isinstance(role, str) or role not in ("central", "robot"):

@@ -140,6 +140,11 @@ class RefboxServer(Clock, Hello):
         """Where the lockstep game stands (clock.py `_advance`), while it runs."""
         self._reading = False
         """A connection's lines are being handled (connection.py `_handle`)."""
+        self._teams_complete = False
+        """Every team had an open client and no connection awaited its hello at
+        the last `_flush` (clock.py `_may_join`)."""
+        self._followers = 0
+        """Controllers that said hello following the game (`_tell_controllers`)."""
         self._state_told: tuple[int, str, int] | None = None
 
     @staticmethod
@@ -292,6 +297,8 @@ class RefboxServer(Clock, Hello):
         """Controllers (sim-ctrl watch, view --live) follow the public game: the
         game state once per game second or on change, every point entry, and
         what a spectator sees of the field (spectator.py; each its own feed)."""
+        if not self._followers:
+            return  # no controller ever followed this game (run-game does not)
         watchers = [c for c in self.clients if c.role == "controller" and c.follow and not c.closed]
         if not watchers:
             return
@@ -521,15 +528,22 @@ class RefboxServer(Clock, Hello):
             text = 'sleep_until must be a game time or "news"'
             client.send(msg.error(request_id, msg.INVALID_PARAMS, text))
             return
-        try:
-            not_news = parse_not_news(params.get("not_news") if isinstance(params, dict) else None)
-            machines = parse_news_machines(
-                params.get("news_machines") if isinstance(params, dict) else None,
-                machine_names(client.team) if client.team is not None else (),
-            )
-        except ValueError as error:
-            client.send(msg.error(request_id, msg.INVALID_PARAMS, str(error)))
-            return
+        if isinstance(params, dict):
+            said = (params.get("not_news"), params.get("news_machines"))
+        else:
+            said = (None, None)
+        if said == client.sleep_said:  # agents say the same at most steps: parsed already
+            not_news, machines = client.inbox.not_news, client.inbox.news_machines
+        else:
+            try:
+                not_news = parse_not_news(said[0])
+                machines = parse_news_machines(
+                    said[1], machine_names(client.team) if client.team is not None else ()
+                )
+            except ValueError as error:
+                client.send(msg.error(request_id, msg.INVALID_PARAMS, str(error)))
+                return
+            client.sleep_said = said
         client.sync_until = float(until) if until is not None else -1.0
         client.inbox.ask(math.inf if sleep == "news" else float(sleep or 0.0), not_news, machines)
         client.missed = 0

@@ -297,6 +297,11 @@ class Game:
         ]
         return infos + queued
 
+    def has_news(self, team: Team) -> bool:
+        """Whether `team` has anything to hear now (else `collect_messages` gives
+        nothing): most lockstep instants, for most teams, it has not."""
+        return bool(self._dirty[team] or self._outbox[team])
+
     def sleep_through_tick(self, team: Team, inboxes: list[Inbox]) -> bool:
         """Whether all `team` has to hear is the periodic game_state (in
         production) and all its listeners (`inboxes`, at least one) sleep: then
