@@ -125,6 +125,8 @@ STORE_NAME_CHARS = 8
 """Hex digits of the store digest in object names (the labels carry all of it)."""
 NETWORK_OPTIONS = {"com.docker.network.bridge.inhibit_ipv4": "true"}
 """Driver options of a game's networks: no IP address on the bridge (see the docstring)."""
+OUT_OF_POOLS = ("non-overlapping IPv4 address pool", "address pools have been fully subnetted")
+"""How dockerd says that no default address pool is left (20.10; later engines)."""
 MIN_API_VERSION = (1, 41)
 """The engine API the backend needs: Docker Engine 20.10 (bridge option inhibit_ipv4)."""
 SIM_IMAGES = frozenset({"sim-ctrl/rcll-sim", "sim-ctrl/agent", "sim-ctrl/controller"})
@@ -424,20 +426,27 @@ class DockerBackend(Backend):
         api = self._client()
 
         def create_network(network: str) -> str:
-            made = self._create_named(
-                "network",
+            create = functools.partial(
+                api.create_network,
                 network,
-                context,
-                functools.partial(
-                    api.create_network,
-                    network,
-                    driver="bridge",
-                    internal=True,
-                    options=NETWORK_OPTIONS,
-                    labels=labels,
-                    check_duplicate=True,
-                ),
+                driver="bridge",
+                internal=True,
+                options=NETWORK_OPTIONS,
+                labels=labels,
+                check_duplicate=True,
             )
+            try:
+                made = self._create_named("network", network, context, create)
+            except TemporaryError as error:
+                if not any(text in str(error) for text in OUT_OF_POOLS):
+                    raise
+                raise TemporaryError(
+                    f"the Docker engine at {self.base_url} has no address pool left for "
+                    f"network {network} (dockerd's default pools hold ~31 networks, a game "
+                    "makes one or two): start dockerd with --default-address-pool "
+                    "base=10.210.0.0/16,size=24 (as scripts/docker-engine does) or run fewer "
+                    "games at once"
+                ) from error.__cause__
             with self._lock:
                 handle.networks.append(made["Id"])
             return str(made["Id"])
