@@ -209,6 +209,43 @@ def test_a_dropped_mongodb_jobs_collection_makes_every_write_an_error() -> None:
     assert store.claim("w", lease_seconds=5, retry_backoff_seconds=0) is not None
 
 
+def test_a_dropped_mongodb_reports_collection_is_noticed_before_a_report_is_written() -> None:
+    mongomock = pytest.importorskip("mongomock")
+    client = mongomock.MongoClient()
+    renderer = TemplateRenderer(default_templates_dir())
+    store = _mongo(client)
+    first = create_sim_job(store, renderer, "T", "greedy", "idle")
+    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    assert claim is not None and store.complete(first.name, claim.token, {"points": 1})
+    job = create_sim_job(store, renderer, "T", "greedy", "idle")
+    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    assert claim is not None
+    client["sim_ctrl"]["reports"].drop()  # the first game's report is gone
+    with pytest.raises(StoreGoneError, match="mongomock:// lost its reports collection"):
+        store.complete(job.name, claim.token, {"points": 1})
+    assert "reports" not in client["sim_ctrl"].list_collection_names()  # nothing written
+    again = store.get(job.name)
+    assert again is not None and again.status is JobState.RUNNING  # not completed either
+    # Opened again, the (new, empty) collection is the store's: completing goes on.
+    _mongo(client)
+    assert store.complete(job.name, claim.token, {"points": 1})
+    assert store.report(job.name) == {"points": 1}
+
+
+def test_a_dropped_mongodb_counters_collection_is_noticed_before_numbering_restarts() -> None:
+    mongomock = pytest.importorskip("mongomock")
+    client = mongomock.MongoClient()
+    renderer = TemplateRenderer(default_templates_dir())
+    store = _mongo(client)
+    create_sim_job(store, renderer, "T", "greedy", "idle")
+    client["sim_ctrl"]["counters"].drop()
+    with pytest.raises(StoreGoneError, match="mongomock:// lost its counters collection"):
+        store.reserve_numbers("T", 1)
+    assert "counters" not in client["sim_ctrl"].list_collection_names()
+    # The queue itself is untouched: claiming still works.
+    assert store.claim("w", lease_seconds=5, retry_backoff_seconds=0) is not None
+
+
 def test_a_mongodb_database_created_again_is_an_error_and_the_new_one_is_not_touched() -> None:
     mongomock = pytest.importorskip("mongomock")
     client = mongomock.MongoClient()

@@ -22,19 +22,20 @@ inside.
 A database dropped while a runner uses it (by hand, or a MongoDB whose
 volume was lost and started empty) would be recreated silently by the next
 write, and the runner would report "0 completed" and exit 0; so would a
-dropped `jobs` collection (a job asked for by name that is not there is a
-normal answer, so no read can tell). So the `jobs` collection carries a
-marker: an index on a field no document has, named after the store's
-identity (`_mark_index`; sparse, so it holds no entries), made at open.
-Indexes live and die with their collection, and every write first lists the
-indexes of `jobs` (one small command) and raises `StoreGoneError` when the
-marker is gone: the database or the collection was dropped (the identity
-document then says which, for the message). The runner then stops, as with a
-deleted SQLite file. A `jobs` collection dropped and then made again by
-another process opening the store carries the marker again, and the runners
-go on with the jobs in it. Not noticed: dropping only `reports` or
-`counters` (a report is then lost; numbering restarts and a clashing name
-is refused as a duplicate).
+dropped `jobs`, `reports` or `counters` collection (a job or report asked
+for by name that is not there is a normal answer, so no read can tell; the
+reports would be lost, the numbering would restart). So each of the three
+carries a marker: an index on a field no document has, named after the
+store's identity (`_mark_index`; sparse, so it holds no entries), made at
+open. Indexes live and die with their collection, and every write first
+lists the indexes of the collection it writes (one small command: `jobs`;
+`counters` to reserve numbers; `reports` to complete a job, whose update of
+the job checks `jobs` only when it matches nothing) and raises
+`StoreGoneError` when the marker is gone: the database or the collection was
+dropped (the identity document then says which, for the message). The
+runner then stops, as with a deleted SQLite file. A collection dropped and
+then made again by another process opening the store carries the marker
+again, and the runners go on with what is in it.
 Every queue step is a single-document atomic operation; a claim is one
 `find_one_and_update` (after settling expired leases one job at a time, each
 guarded by its token). Queries stay plain and anything summarised is
@@ -140,7 +141,8 @@ class MongoJobStore(JobStore):
         with self._errors("open"):
             self._identity = self._own_identity()
             self._mark = _mark_index(self._identity)
-            self._jobs.create_index([(self._mark, 1)], name=self._mark, sparse=True)
+            for marked in (self._jobs, self._reports, self._counters):
+                marked.create_index([(self._mark, 1)], name=self._mark, sparse=True)
             self._jobs.create_index("name", unique=True)
             self._jobs.create_index([("status", 1), ("name", 1)])
             self._jobs.create_index([("tournament", 1), ("status", 1), ("name", 1)])
@@ -213,10 +215,10 @@ class MongoJobStore(JobStore):
             doc = self._meta.find_one({"_id": IDENTITY})
         return str(doc["id"])
 
-    def _check_store(self) -> None:
-        """Raise `StoreGoneError` if the database or its `jobs` collection is no longer
-        the one this store opened (its marker index is gone)."""
-        if self._mark in self._jobs.index_information():
+    def _check_store(self, collection: Any) -> None:
+        """Raise `StoreGoneError` if the database or its `collection` (jobs, reports,
+        counters) is no longer the one this store opened (its marker index is gone)."""
+        if self._mark in collection.index_information():
             return
         doc = self._meta.find_one({"_id": IDENTITY})
         if doc is None:
@@ -224,7 +226,7 @@ class MongoJobStore(JobStore):
         elif doc.get("id") != self._identity:
             what = "was dropped and created again"
         else:
-            what = "lost its jobs collection (dropped)"
+            what = f"lost its {collection.name} collection (dropped)"
         raise StoreGoneError(
             f"MongoDB store {self.where} {what} while this process used it: what it "
             "writes now is lost. Stop every runner, restore the database (or recreate "
@@ -232,10 +234,11 @@ class MongoJobStore(JobStore):
         )
 
     @contextmanager
-    def _writing(self, what: str) -> Iterator[None]:
-        """`_errors`, after checking that the store is still the one opened."""
+    def _writing(self, what: str, collection: Any = None) -> Iterator[None]:
+        """`_errors`, after checking that the store, and the collection written
+        (default `jobs`), are still the ones opened."""
         with self._errors(what):
-            self._check_store()
+            self._check_store(self._jobs if collection is None else collection)
             yield
 
     def close(self) -> None:
@@ -249,7 +252,7 @@ class MongoJobStore(JobStore):
     def reserve_numbers(self, tournament: str, count: int) -> int:
         if count < 1:
             raise ValueError(f"reserve at least one number, not {count}")
-        with self._writing("reserve job numbers in"):
+        with self._writing("reserve job numbers in", self._counters):
             doc = self._counters.find_one_and_update(
                 {"_id": tournament},
                 {"$inc": {"last": count}},
@@ -481,7 +484,7 @@ class MongoJobStore(JobStore):
         stored = _json(report)
         if not token:
             return False
-        with self._writing("complete a job in"):
+        with self._writing("complete a job in", self._reports):
             job = self._jobs.find_one_and_update(
                 {"name": name, "claim_token": token, "status": str(JobState.RUNNING)},
                 {
@@ -502,6 +505,7 @@ class MongoJobStore(JobStore):
                     {"tournament": True},
                 )
                 if job is None:
+                    self._check_store(self._jobs)  # not there: is `jobs` still ours?
                     return False
                 existing = self._reports.find_one({"name": name}, {"token": True})
                 if existing is not None and existing.get("token") == token:
@@ -603,7 +607,7 @@ class MongoJobStore(JobStore):
 
 
 def _mark_index(identity: str) -> str:
-    """The name of the marker index of a store's `jobs` collection, and its field
+    """The name of the marker index of a store's collections, and its field
     (one per identity: a store whose identity was drawn again gets a second one
     rather than a clash with the first)."""
     return f"sim_ctrl_store_{identity}"
