@@ -3,6 +3,8 @@ order can be started, and a blocked base station that once stopped a team;
 
 Its robots sleep (`Agent.sleep_until`) while nothing can change their mind
 without news: the same games, event for event, as when called every round.
+Its CLIPS environments give back all their memory (CLIPS checks when one is
+destroyed and prints "[ENVRNMNT8] ..." on stderr when not).
 
 The agent's rules are in sim_ctrl/agents/clips/rules/*.clp; its games over
 TCP with one process per robot are in tests/test_teams.py, its scores under
@@ -11,6 +13,8 @@ other rules in tests/test_variants.py.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from typing import Any
 
 import pytest
@@ -94,3 +98,28 @@ def test_sleeping_clips_robots_play_the_same_game(seed: int, magenta: str, varia
     assert asleep["total-points"] == awake["total-points"]
     calls = asleep["agents"]["CYAN"]["calls"]
     assert calls < 0.6 * awake["agents"]["CYAN"]["calls"], (calls, awake["agents"]["CYAN"])
+
+
+CLIPS_GAME = """
+import gc
+from sim_ctrl.agents import make_agent
+from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.sim.variants import rules
+agents = [make_agent("clips"), make_agent("clips")]
+Game(4, TeamSetup("A", agents[0]), TeamSetup("B", agents[1]), rules("production-300")).play()
+del agents
+gc.collect()  # every environment destroyed here, while CLIPS can still say what it lost
+print("played")
+"""
+
+
+def test_clips_environments_give_back_all_their_memory() -> None:
+    # Order facts are retracted whenever an order changes and the `me` and `game`
+    # facts modified: a multifield in a retracted fact, or clipspy's one fact
+    # modifier moving between templates, left memory CLIPS counts at the end.
+    done = subprocess.run(
+        [sys.executable, "-c", CLIPS_GAME], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "played"
+    assert "ENVRNMNT" not in done.stderr, done.stderr

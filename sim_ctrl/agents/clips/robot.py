@@ -116,6 +116,11 @@ class Board:
         self.version += 1
 
 
+def _string(text: str) -> str:
+    """`text` as a CLIPS string literal."""
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 class ClipsRobot(TaskAgent):
     """Drives one robot; the rules decide (see the module docstring)."""
 
@@ -137,6 +142,8 @@ class ClipsRobot(TaskAgent):
         self._facts: dict[str, Any] = {}
         self._machine_facts: dict[str, Any] = {}
         self._order_facts: list[Any] = []
+        self._ringed: set[int] = set()
+        """Orders whose `order-rings` fact is asserted (once: world.clp says why)."""
         self._claim_facts: list[Any] = []
         self._stock_facts: list[Any] = []
         self._seen: dict[str, Any] = {}
@@ -277,13 +284,15 @@ class ClipsRobot(TaskAgent):
         state = (holding, in_field, self.piece_at, self.left_prepared)
         if state != self._seen.get("#me"):
             self._seen["#me"] = state
-            me.modify_slots(
-                holding=clips.Symbol(str(holding).upper()),
-                **{
-                    "in-field": clips.Symbol(str(in_field).upper()),
-                    "piece-at": self.piece_at,
-                    "left-prepared": self.left_prepared,
-                },
+            # CLIPS's own modify, not clipspy's `modify_slots`: clipspy keeps one fact
+            # modifier per environment, and CLIPS 6.4.2 miscounts the memory it frees when
+            # that modifier moves between templates of different sizes (the game fact is
+            # modified every step), then reports "[ENVRNMNT8] Environment data not fully
+            # deallocated" when the environment is destroyed.
+            env.eval(
+                f"(modify {me.index} (holding {str(holding).upper()}) "
+                f"(in-field {str(in_field).upper()}) (piece-at {_string(self.piece_at)}) "
+                f"(left-prepared {_string(self.left_prepared)}))"
             )
         template = env.find_template
         if world.machines is not self._seen.get("#machines"):
@@ -312,6 +321,11 @@ class ClipsRobot(TaskAgent):
                 fact.retract()
             self._order_facts = []
             for order in world.orders.values():
+                if order.id not in self._ringed:
+                    self._ringed.add(order.id)
+                    template("order-rings").assert_fact(
+                        order=order.id, rings=list(order.ring_colors)
+                    )
                 register = min(order.delivery_period_end, end)
                 estimate, cap_part = self._estimate(order.ring_colors)
                 self._order_facts.append(
@@ -320,7 +334,6 @@ class ClipsRobot(TaskAgent):
                         complexity=order.complexity,
                         base=order.base_color,
                         cap=order.cap_color,
-                        rings=list(order.ring_colors),
                         begin=order.delivery_period_begin,
                         end=order.delivery_period_end,
                         gate=order.delivery_gate,

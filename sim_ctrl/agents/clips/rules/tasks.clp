@@ -101,6 +101,12 @@
     (return ?c:bases))
   (return -1))
 
+;;; The ring colours of order ?id (world.clp's order-rings).
+(deffunction rings-of (?id)
+  (do-for-fact ((?r order-rings)) (eq ?r:order ?id)
+    (return ?r:rings))
+  (return (create$)))
+
 ;;; Whether every ring of the order has a station and a known cost.
 (deffunction rings-known ($?rings)
   (foreach ?color ?rings
@@ -205,8 +211,9 @@
     (not (task (state CLAIMING|ACTIVE)))
     (game (time ?now) (end ?game-end))
     (settings (start-margin ?margin) (ds-time ?ds))
-    (order (id ?id) (begin ?begin) (end ?end) (cap ?cap) (rings $?rings)
+    (order (id ?id) (begin ?begin) (end ?end) (cap ?cap)
            (points ?points) (estimate ?full) (cap-part ?cap-part))
+    (order-rings (order ?id) (rings $?rings))
     (order-unit (order ?id) (unit ?unit))
     (not (claim (resource =(unit-resource ?id ?unit))))
     (not (cooldown (resource =(unit-resource ?id ?unit))))
@@ -239,7 +246,8 @@
 (defrule claim-granted
   ?t <- (task (id ?task) (order ?id) (resource ?r) (state CLAIMING))
   ?g <- (granted (resource ?r))
-  (order (id ?id) (complexity ?c) (base ?base) (cap ?cap) (rings $?rings) (gate ?gate))
+  (order (id ?id) (complexity ?c) (base ?base) (cap ?cap) (gate ?gate))
+  (order-rings (order ?id) (rings $?rings))
   =>
   (retract ?g)
   (modify ?t (state ACTIVE))
@@ -338,7 +346,7 @@
   (bind ?margin 0.0)
   (do-for-fact ((?set settings)) TRUE (bind ?margin ?set:start-margin))
   (do-for-all-facts ((?o order)) TRUE
-    (bind ?due (- ?o:begin (expected ?o:estimate ?o:cap-part ?o:cap ?o:rings) ?margin))
+    (bind ?due (- ?o:begin (expected ?o:estimate ?o:cap-part ?o:cap (rings-of ?o:id)) ?margin))
     (if (> ?due ?now) then (bind ?wake (min ?wake ?due))))
   (return ?wake))
 

@@ -28,7 +28,6 @@
   (slot complexity (type STRING))                 ; C0 .. C3
   (slot base (type STRING))
   (slot cap (type STRING))
-  (multislot rings (type STRING))
   (slot begin (type NUMBER))
   (slot end (type NUMBER))
   (slot gate (type INTEGER))
@@ -40,6 +39,15 @@
 (deftemplate order-unit
   (slot order (type INTEGER))
   (slot unit (type INTEGER)))
+
+;;; The ring colours of an order, in mounting order: asserted once, never retracted.
+;;; Order facts are retracted and asserted again whenever an order changes, and
+;;; the CLIPS of clipspy 1.0.6 (6.4.2) never returns the memory of a multifield in
+;;; a retracted fact (~40 bytes each; "[ENVRNMNT8] Environment data not fully
+;;; deallocated" when the environment is destroyed): so no retracted fact holds one.
+(deftemplate order-rings
+  (slot order (type INTEGER))
+  (multislot rings (type STRING)))
 
 (deftemplate ring-station
   (slot name (type STRING))
