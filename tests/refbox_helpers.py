@@ -1,5 +1,5 @@
-"""Harness for the refbox tests: an in-process server in its own thread and
-line clients with timeouts.
+"""Harness for tests that talk to a refbox: an in-process server in its own
+thread, line clients with timeouts, and `wait_until`.
 
 `running_refbox(...)` starts a `RefboxServer` on 127.0.0.1, port 0, in a
 thread with its own asyncio loop and yields a `RefboxThread`; the test talks
@@ -9,7 +9,15 @@ does) or with the SDK (`AgentThread` runs `run_agent`). Everything a test
 waits for is bounded by `WAIT` wall seconds (a whole game: a stall of its
 clock that long, see `RefboxThread.join`), and leaving the `with` block
 closes the clients and stops the server, so a failing test cannot hang the
-suite. Used by tests/test_refbox.py and tests/test_refbox_processes.py.
+suite.
+
+A test refbox waits for what the test does, not for a wall-clock window: the
+game starts when every team said hello (`start_timeout` is WAIT), and a
+lockstep step waits for each client's sync (`step_timeout` is WAIT), so a test
+that holds the game at a client's step holds it however loaded the machine
+is. A test of the timeouts themselves sets them. Used by the refbox, integrity,
+sleep, golden, spectator, viewer, run-game and team-channel tests, and for
+`wait_until` by the process tests (lifeline, fork server).
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ Message = dict[str, Any]
 
 def make_settings(**overrides: Any) -> RefboxSettings:
     """Test settings: teams A (key ka) and B (key kb), controller key kc, port 0,
-    short timeouts.
+    start and step timeouts of WAIT (the module docstring says why).
 
     `rules` is merged over BASE_RULES (no lost prepares unless asked).
     """
@@ -64,8 +72,8 @@ def make_settings(**overrides: Any) -> RefboxSettings:
         "host": HOST,
         "port": 0,
         "seed": 3,
-        "step_timeout": 0.5,
-        "start_timeout": 1.5,
+        "step_timeout": WAIT,
+        "start_timeout": WAIT,
         "rules": rules,
     }
     values.update(overrides)

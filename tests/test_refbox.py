@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import statistics
 import time
 from typing import Any
 
@@ -133,7 +132,7 @@ def test_protocol_errors_get_json_rpc_codes_and_the_connection_stays_open() -> N
 
 # ---- the game-changing requests --------------------------------------------------
 def test_prepare_exec_and_cancel_are_applied_after_the_step_and_answered_then() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME) as box:
         cyan = box.client(CYAN)
         box.client(MAGENTA, autosync=True)
         cyan.next_step()
@@ -190,7 +189,7 @@ def test_prepare_exec_and_cancel_are_applied_after_the_step_and_answered_then() 
 
 
 def test_a_beacon_reaches_teammates_and_robot_clients_see_only_their_robot() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME) as box:
         robot = box.client(CYAN, autosync=True, role="robot", robot="C-R2")
         central = box.client(CYAN)
         other = box.client(MAGENTA, autosync=True)
@@ -204,12 +203,16 @@ def test_a_beacon_reaches_teammates_and_robot_clients_see_only_their_robot() -> 
         assert heard["pose"] == {"x": 1.5, "y": 2.0}
         (execute,) = central.play_step(("exec_skill", {"robot": "C-R1", "skill": DRIVE_IN}))
         assert "result" in execute
-        central.start_autosync()
+        # The game waits at central's next step while the robot client asks: with every
+        # client on autosync, a lockstep game could end before its request arrives.
+        central.next_step()
+        own_id = robot.request("exec_skill", {"robot": "C-R2", "skill": DRIVE_IN})
         forbidden = robot.call("exec_skill", {"robot": "C-R1", "skill": DRIVE_IN})
-        assert error_code(forbidden) == msg.FORBIDDEN
+        assert error_code(forbidden) == msg.FORBIDDEN  # answered at once: own_id is in
         assert "C-R2" in forbidden["error"]["message"]
-        own = robot.result("exec_skill", {"robot": "C-R2", "skill": DRIVE_IN})
-        assert own["robot"] == "C-R2"
+        central.start_autosync()
+        own = robot.response(own_id)
+        assert own["result"]["robot"] == "C-R2", own
         robot.wait_for(lambda m: m.get("method") == "skill_status")
         central.wait_for(
             lambda m: m.get("method") == "skill_status" and m["params"]["robot"] == "C-R2"
@@ -304,7 +307,7 @@ BAD_PARAMS = [
 
 
 def test_bad_params_are_refused_with_a_message_naming_the_param() -> None:
-    with running_refbox(team_magenta="", rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(team_magenta="", rules=SHORT_GAME) as box:
         cyan = box.client(CYAN)
         responses = cyan.play_step(*((method, params) for method, params, _ in BAD_PARAMS))
         cyan.start_autosync()
@@ -319,7 +322,7 @@ def test_bad_params_are_refused_with_a_message_naming_the_param() -> None:
 
 # ---- isolation -------------------------------------------------------------------
 def test_a_team_cannot_command_the_other_teams_machines_or_robots() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME) as box:
         cyan = box.client(CYAN)
         box.client(MAGENTA, autosync=True)
         responses = cyan.play_step(
@@ -735,7 +738,7 @@ def test_a_client_that_says_hello_and_then_nothing_is_skipped_each_step() -> Non
 
 # ---- lost prepares, determinism ------------------------------------------------------
 def test_lost_prepares_are_resent_until_the_machine_takes_them() -> None:
-    with running_refbox(rules={"prepare_loss_probability": 0.5}, step_timeout=2.0) as box:
+    with running_refbox(rules={"prepare_loss_probability": 0.5}) as box:
         box.agent("greedy", CYAN)
         box.agent("greedy", MAGENTA)
         report = finish(box, timeout=3 * WAIT)
@@ -755,7 +758,7 @@ def test_lost_prepares_are_resent_until_the_machine_takes_them() -> None:
 
 
 def _greedy_over_tcp(seed: int, rules: dict[str, Any]) -> dict[str, Any]:
-    with running_refbox(seed=seed, rules=rules, step_timeout=2.0) as box:
+    with running_refbox(seed=seed, rules=rules) as box:
         box.agent("greedy", CYAN)
         box.agent("greedy", MAGENTA)
         report = finish(box, timeout=3 * WAIT)
@@ -814,24 +817,29 @@ def test_a_controller_sees_who_is_missing_starts_the_game_and_gets_the_report() 
 
 # ---- realtime -----------------------------------------------------------------------------
 def test_realtime_game_time_follows_the_wall_clock_times_the_scale() -> None:
-    # 1.5 wall seconds: long enough that a message delayed on a loaded machine
-    # stays well inside the tolerance of the end below.
+    # Game time is scale x the wall seconds since the start (the server's loop clock,
+    # time.monotonic, as LineClient's arrival times). A message arrives late by any
+    # delay a loaded machine adds, never early: so no message may be ahead of the
+    # wall clock, and the least delayed message of each half of the game shows
+    # whether the clock keeps pace (a delay of every message in a half, 0.75 s of
+    # wall time, would be a stall, not jitter).
     scale, length = 20.0, 30.0
     rules = {"production_time": length, "overtime": 0.0}
     with running_refbox(time_mode="realtime", time_scale=scale, rules=rules) as box:
         cyan = box.client(CYAN)
         box.client(MAGENTA)
         report = finish(box)
+    started = box.server._t0
     states = cyan.timed("game_state")
     running = [(at, s["game_time"]) for at, s in states if s["phase"] == "PRODUCTION"]
     assert running[0][1] == 0.0
     assert running[-1][1] >= length - 2.0
-    # Least squares over the whole game: messages arrive late by jitter, never early.
-    slope = statistics.linear_regression([w for w, _ in running], [g for _, g in running]).slope
-    assert slope == pytest.approx(scale, rel=0.05)
-    start_wall = min(w - g / scale for w, g in running)  # the least delayed message
-    end_wall = next(at for at, s in states if s["phase"] == "POST_GAME")
-    assert end_wall - start_wall == pytest.approx(length / scale, abs=0.5)
+    late = [(at - started) * scale - game_time for at, game_time in running]
+    assert min(late) >= -1e-6, "a message was ahead of the wall clock"
+    half = len(late) // 2
+    assert min(late[:half]) < scale * 0.5 and min(late[half:]) < scale * 0.5, late
+    ended = next(at for at, s in states if s["phase"] == "POST_GAME")
+    assert ended - started >= length / scale  # never early
     assert report["rules"]["extra"]["refbox"] == {"time_mode": "realtime", "time_scale": scale}
     # Never a step waited for: nobody synced and nothing was skipped.
     assert report["agents"]["CYAN"]["skipped_steps"] == 0

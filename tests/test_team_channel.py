@@ -25,7 +25,7 @@ def robots(box, names):  # type: ignore[no-untyped-def]
 
 
 def test_a_team_message_reaches_only_the_senders_teammates() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME) as box:
         cyan = robots(box, ["C-R1", "C-R2", "C-R3"])
         magenta = box.client(MAGENTA, autosync=True)
         watcher = box.client(CONTROLLER)
@@ -46,7 +46,7 @@ def test_a_team_message_reaches_only_the_senders_teammates() -> None:
 
 
 def test_too_large_or_too_many_messages_are_refused_and_not_sent() -> None:
-    with running_refbox(rules=SHORT_GAME, step_timeout=2.0) as box:
+    with running_refbox(rules=SHORT_GAME, robots_cyan=2) as box:
         cyan = robots(box, ["C-R1", "C-R2"])
         box.client(MAGENTA, autosync=True)
         big = {"blob": "x" * msg.TEAM_MESSAGE_MAX_BYTES}

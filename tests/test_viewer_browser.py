@@ -209,6 +209,17 @@ def test_a_screenshot_is_not_blank(page: Any, tmp_path: Path) -> None:
     assert len(colours) > 50
 
 
+LIVE_STATE = """() => ({
+  mode: document.getElementById('app').dataset.mode,
+  t: Number(document.getElementById('app').dataset.gameTime),
+  machines: document.querySelectorAll('.machine').length,
+  states: [...document.querySelectorAll('.machine')].map(m => m.dataset.state),
+  robots: [...document.querySelectorAll('.robot')].map(r => r.dataset.x + ',' + r.dataset.y),
+  orders: document.querySelectorAll('tr.order').length,
+})"""
+"""What the live page shows now, as a JS function (the realtime test waits on it)."""
+
+
 def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) -> None:
     import threading
 
@@ -260,19 +271,18 @@ def test_the_live_page_draws_machines_and_robots_while_a_realtime_game_runs(
     browser: Any, tmp_path: Path
 ) -> None:
     import threading
-    import time
 
     import numpy as np
     from matplotlib import image
-    from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, running_refbox, wait_until
+    from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, WAIT, running_refbox, wait_until
 
     from sim_ctrl.viewer.live import LiveRelay, make_server
 
-    # 60 game seconds at 10x: about 6 wall seconds of production
+    # 60 game seconds at 10x: about 6 wall seconds of production. The page is asked
+    # for each thing it must show while the game runs live (wait_for_function polls
+    # in the page), not sampled every so often: a loaded machine slows the browser.
     rules = {"production_time": 60.0, "overtime": 10.0}
-    with running_refbox(
-        rules=rules, start="manual", time_mode="realtime", time_scale=10.0, start_timeout=30.0
-    ) as box:
+    with running_refbox(rules=rules, start="manual", time_mode="realtime", time_scale=10.0) as box:
         relay = LiveRelay("127.0.0.1", box.port, CONTROL_KEY)
         relay.connect(10.0)
         server = make_server(relay, 0)
@@ -291,38 +301,27 @@ def test_the_live_page_draws_machines_and_robots_while_a_realtime_game_runs(
             wait_until(lambda: len(connection.call("status")["connected"]) == 2)
             connection.call("start_game")
             threading.Thread(target=relay.run, daemon=True).start()
-            page.wait_for_function(
-                "document.querySelectorAll('.machine').length === 12"
-                " && document.querySelectorAll('.robot').length === 6"
-            )
-            seen = []
-            deadline = time.monotonic() + 30.0
-            while not relay.done.is_set() and time.monotonic() < deadline:
-                seen.append(
-                    page.evaluate(
-                        """() => ({
-                          mode: document.getElementById('app').dataset.mode,
-                          t: Number(document.getElementById('app').dataset.gameTime),
-                          machines: document.querySelectorAll('.machine').length,
-                          states: [...document.querySelectorAll('.machine')].map(
-                            m => m.dataset.state),
-                          robots: [...document.querySelectorAll('.robot')].map(
-                            r => r.dataset.x + ',' + r.dataset.y),
-                          orders: document.querySelectorAll('tr.order').length,
-                        })"""
-                    )
+
+            def shown(condition: str, since: Any = None) -> dict[str, Any]:
+                """What the page shows once `condition` holds (JS over `s`, the page
+                now, and `first`) while the game runs live."""
+                found = page.wait_for_function(
+                    f"(first) => {{ const s = ({LIVE_STATE})();"
+                    f" return s.mode === 'live' && s.t > 0 && s.t < 60 && ({condition}) && s; }}",
+                    arg=since,
+                    timeout=WAIT * 1000,
                 )
-                if len(seen) == 4:
-                    page.screenshot(path=str(tmp_path / "live.png"))
-                time.sleep(0.5)
-            assert relay.done.is_set(), "the game did not end"
-            live = [s for s in seen if s["mode"] == "live" and 0 < s["t"] < 60.0]
-            assert len(live) >= 4, seen
-            assert all(s["machines"] == 12 and len(s["robots"]) == 6 for s in live)
-            assert len({s["t"] for s in live}) > 1  # the clock runs
-            assert len({tuple(s["robots"]) for s in live}) > 1  # robots move
-            assert len({state for s in live for state in s["states"]}) > 1  # not all IDLE
-            assert max(s["orders"] for s in live) >= 1
+                state: dict[str, Any] = found.json_value()
+                return state
+
+            first = shown("s.machines === 12 && s.robots.length === 6")
+            moved = shown("s.t > first.t && s.robots.join() !== first.robots.join()", first)
+            busy = shown("s.states.some(state => state !== 'IDLE')")
+            ordered = shown("s.orders >= 1")
+            page.screenshot(path=str(tmp_path / "live.png"))
+            assert relay.done.wait(WAIT), "the game did not end"
+            for state in (first, moved, busy, ordered):
+                assert state["machines"] == 12 and len(state["robots"]) == 6, state
             pixels = image.imread(str(tmp_path / "live.png"))[..., :3]
             assert pixels.std() > 0.1
             assert len(np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
