@@ -1,7 +1,13 @@
-"""Helpers for sim_ctrl's own tests and benchmarks; no command uses them.
+"""Helpers shared by sim_ctrl's own tests and benchmarks; no command uses them,
+and they are no API (no promise they stay).
 
-They live in the package (not in tests/) so that a benchmark, run as a plain
-script from benchmarks/, imports them like the tests do, without a path hack:
+They stay in the package on purpose: a benchmark runs as a plain script
+(`.venv/bin/python benchmarks/bench_reclaim.py`), which finds the installed
+package but not tests/, so a helper both need lives here rather than in a copy
+per side or behind a sys.path edit in the benchmark. The cost is ~70 lines in
+the wheel, importing only sim_ctrl.config, .lifeline and the local backend.
+Only what a benchmark needs too belongs here; helpers of the tests alone stay
+in tests/ (refbox_helpers.py, processes.py, scripted.py). The two:
 
 - `templates_copy` copies the shipped job templates with arguments added to
   the refbox command (a shorter game, realtime, a bad flag) and, if asked,

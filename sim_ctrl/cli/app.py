@@ -49,6 +49,7 @@ __all__ = [
     "Command",
     "OneLineUsageError",
     "command_app",
+    "console_command",
     "documented",
     "epilog_of",
     "new_app",
@@ -186,6 +187,18 @@ def command_app(function: Callable[..., Any], name: str) -> App:
     app = new_app(name=name)
     app.command(name)(function)
     return app
+
+
+def console_command(function: Callable[..., Any], name: str) -> tuple[App, Callable[[], None]]:
+    """The console script `name` whose one command is `function`: its app (the tests
+    invoke it) and its `main` (pyproject.toml's entry point), which `run`s the app."""
+    app = command_app(function, name)
+
+    def main() -> None:
+        run(app, name)
+
+    main.__doc__ = f"Console script `{name}`."
+    return app, main
 
 
 def run(app: typer.Typer, name: str, level: int = logging.WARNING) -> None:

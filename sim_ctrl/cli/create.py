@@ -23,7 +23,7 @@ from typing import Annotated
 
 import typer
 
-from sim_ctrl.cli.app import command_app, documented, run, say
+from sim_ctrl.cli.app import console_command, documented, say
 from sim_ctrl.cli.options import (
     DbOption,
     FormatOption,
@@ -344,24 +344,11 @@ def _job_doc(job: Job, debug: bool) -> dict[str, object]:
 
 
 # ---- console scripts -------------------------------------------------------------------
-create_sim_job_app = command_app(create_sim_job, "create-sim-job")
-create_tournament_app = command_app(create_tournament, "create-tournament")
-update_jobs_app = command_app(update_jobs, "update-jobs")
-
-
-def create_sim_job_main() -> None:
-    """Console script `create-sim-job`."""
-    run(create_sim_job_app, "create-sim-job")
-
-
-def create_tournament_main() -> None:
-    """Console script `create-tournament`."""
-    run(create_tournament_app, "create-tournament")
-
-
-def update_jobs_main() -> None:
-    """Console script `update-jobs`."""
-    run(update_jobs_app, "update-jobs")
+create_sim_job_app, create_sim_job_main = console_command(create_sim_job, "create-sim-job")
+create_tournament_app, create_tournament_main = console_command(
+    create_tournament, "create-tournament"
+)
+update_jobs_app, update_jobs_main = console_command(update_jobs, "update-jobs")
 
 
 # ---- helpers -----------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from typing import Annotated, Any
 
 import typer
 
-from sim_ctrl.cli.app import command_app, documented, run
+from sim_ctrl.cli.app import console_command, documented
 from sim_ctrl.cli.options import DbOption, check_output_file
 from sim_ctrl.cli.results import _store, _tournament, _usage_error
 from sim_ctrl.config import ENV_LOGS, RATING_BOOTSTRAP_SAMPLES, default_logs_dir
@@ -359,21 +359,8 @@ def get_logs(
 
 
 # ---- console scripts ---------------------------------------------------------------
-plot_results_app = command_app(plot_results, "plot-results")
-get_delivery_times_app = command_app(get_delivery_times, "get-delivery-times")
-get_logs_app = command_app(get_logs, "get-logs")
-
-
-def plot_results_main() -> None:
-    """Console script `plot-results`."""
-    run(plot_results_app, "plot-results")
-
-
-def get_delivery_times_main() -> None:
-    """Console script `get-delivery-times`."""
-    run(get_delivery_times_app, "get-delivery-times")
-
-
-def get_logs_main() -> None:
-    """Console script `get-logs`."""
-    run(get_logs_app, "get-logs")
+plot_results_app, plot_results_main = console_command(plot_results, "plot-results")
+get_delivery_times_app, get_delivery_times_main = console_command(
+    get_delivery_times, "get-delivery-times"
+)
+get_logs_app, get_logs_main = console_command(get_logs, "get-logs")

@@ -26,7 +26,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
-from sim_ctrl.cli.app import command_app, documented, run
+from sim_ctrl.cli.app import console_command, documented
 from sim_ctrl.cli.options import DbOption, FormatOption, OutputFormat, resolve_db
 from sim_ctrl.config import HTML_REPLAYS, RATING_BOOTSTRAP_SAMPLES
 from sim_ctrl.errors import PermanentError, StoreError
@@ -479,27 +479,7 @@ def requeue_jobs(
 
 
 # ---- console scripts -----------------------------------------------------------------
-print_results_app = command_app(print_results, "print-results")
-print_job_info_app = command_app(print_job_info, "print-job-info")
-cancel_jobs_app = command_app(cancel_jobs, "cancel-jobs")
-requeue_jobs_app = command_app(requeue_jobs, "requeue-jobs")
-
-
-def print_results_main() -> None:
-    """Console script `print-results`."""
-    run(print_results_app, "print-results")
-
-
-def print_job_info_main() -> None:
-    """Console script `print-job-info`."""
-    run(print_job_info_app, "print-job-info")
-
-
-def cancel_jobs_main() -> None:
-    """Console script `cancel-jobs`."""
-    run(cancel_jobs_app, "cancel-jobs")
-
-
-def requeue_jobs_main() -> None:
-    """Console script `requeue-jobs`."""
-    run(requeue_jobs_app, "requeue-jobs")
+print_results_app, print_results_main = console_command(print_results, "print-results")
+print_job_info_app, print_job_info_main = console_command(print_job_info, "print-job-info")
+cancel_jobs_app, cancel_jobs_main = console_command(cancel_jobs, "cancel-jobs")
+requeue_jobs_app, requeue_jobs_main = console_command(requeue_jobs, "requeue-jobs")

@@ -25,7 +25,7 @@ from typing import Annotated, Any
 
 import typer
 
-from sim_ctrl.cli.app import command_app, documented, quiet, run, say
+from sim_ctrl.cli.app import console_command, documented, quiet, say
 from sim_ctrl.cli.options import (
     BackendOption,
     DbOption,
@@ -395,9 +395,4 @@ def summary_doc(summary: RunSummary, logs_dir: Path | None) -> dict[str, Any]:
     }
 
 
-run_sim_jobs_app = command_app(run_sim_jobs, "run-sim-jobs")
-
-
-def run_sim_jobs_main() -> None:
-    """Console script `run-sim-jobs`."""
-    run(run_sim_jobs_app, "run-sim-jobs")
+run_sim_jobs_app, run_sim_jobs_main = console_command(run_sim_jobs, "run-sim-jobs")
