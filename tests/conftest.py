@@ -1,4 +1,5 @@
-"""Shared fixtures: the Docker engine of the Docker backend's tests.
+"""Shared fixtures: a job store in a fresh SQLite file (`db`, its URL, and
+`store`, opened on it), and the Docker engine of the Docker backend's tests.
 
 `docker_engine` (session scope) gives the tests a running engine with the
 project's images built from this tree's sources:
@@ -29,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from sim_ctrl.store.base import JobStore, open_store
 
 ROOT = Path(__file__).resolve().parent.parent
 ENGINE_SCRIPT = ROOT / "scripts" / "docker-engine"
@@ -65,6 +68,20 @@ class DockerEngine:
         if check and done.returncode != 0:
             raise AssertionError(f"docker {' '.join(args)}: {done.stderr.strip()}")
         return done.stdout
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> str:
+    """The URL of a job store in a fresh SQLite file (a test module may define its own)."""
+    return f"sqlite:///{tmp_path / 'jobs.sqlite'}"
+
+
+@pytest.fixture
+def store(db: str) -> Iterator[JobStore]:
+    """The job store at `db`, closed after the test."""
+    opened = open_store(db)
+    yield opened
+    opened.close()
 
 
 def _cannot_run_an_engine() -> str | None:

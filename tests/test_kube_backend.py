@@ -30,7 +30,7 @@ from sim_ctrl.runner.controller import (
     game_namespace,
     run_sim_jobs,
 )
-from sim_ctrl.store.base import JobStore, open_store
+from sim_ctrl.store.base import JobStore
 
 
 @pytest.fixture(scope="module")
@@ -42,18 +42,6 @@ def templates(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def kube(tmp_path: Path) -> Iterator[FakeKube]:
     with FakeKube(tmp_path, unschedulable_seconds=0.5) as fake:
         yield fake
-
-
-@pytest.fixture
-def db(tmp_path: Path) -> str:
-    return f"sqlite:///{tmp_path / 'jobs.sqlite'}"
-
-
-@pytest.fixture
-def store(db: str) -> Iterator[JobStore]:
-    opened = open_store(db)
-    yield opened
-    opened.close()
 
 
 def one_game(store: JobStore, templates: Path, cyan: str = "greedy", magenta: str = "idle") -> Job:

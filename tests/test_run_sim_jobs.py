@@ -22,7 +22,6 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -49,18 +48,6 @@ WAIT = 60.0
 app = typer.Typer()
 app.command()(run_sim_jobs)
 cli = CliRunner()
-
-
-@pytest.fixture
-def db(tmp_path: Path) -> str:
-    return f"sqlite:///{tmp_path / 'jobs.sqlite'}"
-
-
-@pytest.fixture
-def store(db: str) -> Iterator[JobStore]:
-    opened = open_store(db)
-    yield opened
-    opened.close()
 
 
 def leftovers(namespace_prefix: str, *runners: subprocess.Popen[str]) -> list[int]:
