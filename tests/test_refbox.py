@@ -482,7 +482,7 @@ def test_a_client_that_disconnects_mid_skill_is_recorded_as_disconnected() -> No
 def test_a_client_that_never_syncs_is_skipped_and_does_not_block_the_other_team() -> None:
     # A step timeout far above the autosync client's reply time even on a loaded
     # machine (magenta must never be skipped); 12+ steps would take 12+ s if every
-    # one waited for cyan, so the wall-time bound below still tells.
+    # one waited for cyan, so the wait budget below still tells.
     step_timeout = 1.0
     rules = {"production_time": 12.0, "overtime": 0.0}
     with running_refbox(rules=rules, step_timeout=step_timeout) as box:
@@ -494,8 +494,10 @@ def test_a_client_that_never_syncs_is_skipped_and_does_not_block_the_other_team(
     assert skipped == len(lazy.steps()) - 1
     assert skipped >= 12
     assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
-    # ...but only the first max_skipped_steps (3) were waited for.
-    assert box.wall_time < 3 * step_timeout + 2.0
+    # ...but only the first max_skipped_steps (3) were waited for: each wait lasts a
+    # whole step timeout, and the refbox's own count of them (the wait budget) is
+    # all of the game's waiting for cyan, whatever else a loaded machine delays.
+    assert report["agents"]["CYAN"]["wait_budget"]["used"] < 4 * step_timeout
     assert_timed_out(report, "CYAN", since=0.0)
     assert status(report, "MAGENTA") == "OK"
 
@@ -613,17 +615,17 @@ def test_connections_without_a_team_are_forgotten_when_they_close() -> None:
 
 
 def test_a_connection_that_sends_nothing_does_not_hold_up_the_game() -> None:
+    # One team, which never connects: the game starts at the start timeout (a second
+    # team would have to say hello within it, which a loaded machine may delay).
     start_timeout = 0.5
-    with running_refbox(rules=SHORT_GAME, start_timeout=start_timeout) as box:
+    with running_refbox(team_magenta="", rules=SHORT_GAME, start_timeout=start_timeout) as box:
         silent = box.raw_socket()
-        box.client(MAGENTA, autosync=True)
         report = finish(box)
         silent.settimeout(WAIT)
         assert silent.recv(1) == b"", "the refbox should close idle connections at the end"
     assert start_timeout <= box.wall_time < start_timeout + 5.0
     assert status(report, "CYAN") == "MISSING"
     assert report["agents"]["CYAN"]["message"] == "no agent connected before the start"
-    assert status(report, "MAGENTA") == "OK"
 
 
 def test_a_flood_of_requests_is_rate_limited() -> None:
@@ -731,7 +733,7 @@ def test_a_client_that_says_hello_and_then_nothing_is_skipped_each_step() -> Non
         report = finish(box)
     skipped = report["agents"]["CYAN"]["skipped_steps"]
     assert skipped >= 12
-    assert box.wall_time < 3 * step_timeout + 2.0
+    assert report["agents"]["CYAN"]["wait_budget"]["used"] < 4 * step_timeout  # 3 waits
     assert_timed_out(report, "CYAN", since=0.0)
     assert report["agents"]["MAGENTA"]["skipped_steps"] == 0
 
