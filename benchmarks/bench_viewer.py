@@ -22,17 +22,10 @@ from pathlib import Path
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.testing import CHROMIUM_ARGS
 from sim_ctrl.viewer.replay import replay_html
 
 GOAL_MS = 1000.0
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 
 
 def main() -> None:
@@ -60,7 +53,9 @@ def main() -> None:
             f"replay of a {report['game-time-end']:.0f} s game: {size / 1024:.0f} KiB "
             f"({len(report['events'])} events)"
         )
-        browser = playwright.chromium.launch(executable_path=chromium, args=ARGS, headless=True)
+        browser = playwright.chromium.launch(
+            executable_path=chromium, args=CHROMIUM_ARGS, headless=True
+        )
         first, walls = [], []
         for run in range(args.runs):
             page = browser.new_page(viewport={"width": 1400, "height": 850})

@@ -7,8 +7,10 @@ package but not tests/, so a helper both need lives here rather than in a copy
 per side or behind a sys.path edit in the benchmark. The cost is ~70 lines in
 the wheel, importing only sim_ctrl.config, .lifeline and the local backend.
 Only what a benchmark needs too belongs here; helpers of the tests alone stay
-in tests/ (refbox_helpers.py, processes.py, scripted.py). The two:
+in tests/ (refbox_helpers.py, processes.py, scripted.py). They are:
 
+- `CHROMIUM_ARGS`, how the viewer's browser tests and benchmarks/bench_viewer.py
+  start headless Chromium;
 - `templates_copy` copies the shipped job templates with arguments added to
   the refbox command (a shorter game, realtime, a bad flag) and, if asked,
   more greedy teams;
@@ -18,8 +20,8 @@ in tests/ (refbox_helpers.py, processes.py, scripted.py). The two:
   environment: other runs on the machine play games of the same names.
 
 Used by tests/test_run_sim_jobs.py, test_local_fork.py, test_docker_tournament.py,
-test_runner_store.py, test_teams.py, tests/fake_kube and
-benchmarks/bench_reclaim.py.
+test_runner_store.py, test_teams.py, test_viewer_browser.py, tests/fake_kube,
+benchmarks/bench_reclaim.py and bench_viewer.py.
 """
 
 from __future__ import annotations
@@ -31,6 +33,15 @@ from sim_ctrl.config import default_templates_dir
 from sim_ctrl.lifeline import RUNNER_ENV
 from sim_ctrl.runner.backends.local import NAMESPACE_ENV
 
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+"""Headless Chromium's flags: as root in a container, no GPU, nothing fetched."""
 REFBOX_COMMAND = 'command: ["rcll-refbox"]'
 """The refbox command of the shipped sim template (a copy extends it)."""
 

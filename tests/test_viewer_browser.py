@@ -11,12 +11,15 @@ logged to the console as an error, and that a screenshot is not blank.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 import math
 import os
 import shutil
+import threading
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,17 +27,10 @@ import pytest
 
 from sim_ctrl.agents import make_agent
 from sim_ctrl.sim.game import Game, TeamSetup
+from sim_ctrl.testing import CHROMIUM_ARGS
 from sim_ctrl.viewer.replay import replay_html
 
 CHROMIUM = shutil.which("chromium")
-ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 
 if CHROMIUM is None:
     if os.environ.get("CI"):
@@ -61,7 +57,9 @@ def browser() -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        browser = playwright.chromium.launch(
+            executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True
+        )
         yield browser
         browser.close()
 
@@ -220,114 +218,119 @@ LIVE_STATE = """() => ({
 """What the live page shows now, as a JS function (the realtime test waits on it)."""
 
 
-def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) -> None:
-    import threading
+@dataclass
+class Live:
+    """A live viewer (`sim-ctrl view`'s relay and server) following a test refbox, and a
+    page of it; `errors` collects what the page logs as an error."""
 
-    from refbox_helpers import CONTROL_KEY, CYAN, SHORT_GAME, WAIT, running_refbox, wait_until
+    relay: Any
+    page: Any
+    errors: list[str]
+
+    def start_game(self, clients: int) -> None:
+        """Start the game once `clients` team connections said hello (started before
+        its hello, a team would miss the start), and let the relay follow it."""
+        from refbox_helpers import wait_until
+
+        connection = self.relay._connection
+        assert connection is not None
+        wait_until(lambda: len(connection.call("status")["connected"]) == clients)
+        connection.call("start_game")
+        threading.Thread(target=self.relay.run, daemon=True).start()
+
+
+@contextlib.contextmanager
+def live_viewer(browser: Any, port: int, viewport: dict[str, int]) -> Iterator[Live]:
+    """A `Live` for the refbox at `port`, its page on the viewer's start page."""
+    from refbox_helpers import CONTROL_KEY
 
     from sim_ctrl.viewer.live import LiveRelay, make_server
 
-    with running_refbox(team_magenta="", rules=SHORT_GAME, start="manual") as box:
-        relay = LiveRelay("127.0.0.1", box.port, CONTROL_KEY)
-        relay.connect(10.0)
-        server = make_server(relay, 0)
-        threading.Thread(target=server.serve_forever, daemon=True).start()
-        page = browser.new_page(viewport={"width": 1200, "height": 800})
-        errors: list[str] = []
-        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        try:
-            page.goto(f"http://127.0.0.1:{server.server_address[1]}/")
-            page.wait_for_selector("#app[data-ready=true]")
-            assert page.get_attribute("#app", "data-mode") == "live"
-            page.wait_for_function("document.getElementById('live-status').textContent !== ''")
-            assert page.text_content("#team-cyan") == "A"
-            box.agent("greedy", CYAN)
-            connection = relay._connection
-            assert connection is not None
-            # Started before its hello, CYAN would miss the start and be MISSING.
-            wait_until(lambda: "CYAN:central" in connection.call("status")["connected"])
-            connection.call("start_game")
-            threading.Thread(target=relay.run, daemon=True).start()
-            box.join()  # fails on a stall, not on a game slowed by the load
-            assert relay.done.wait(WAIT), "the relay did not hear the game end"
-            page.wait_for_url("**/replay", timeout=10_000)
-            page.wait_for_selector("#app[data-ready=true]")
-            assert page.get_attribute("#app", "data-mode") == "replay"
-            report = relay.report
-            assert report is not None
-            seek(page, report["game-time-end"])
-            assert int(page.get_attribute("#score-cyan", "data-score")) == report["total-points"][0]
-            assert page.locator(".machine").count() == 12
-            assert errors == [], errors
-        finally:
-            page.close()
-            server.shutdown()
-            server.server_close()
-            relay.close()
+    relay = LiveRelay("127.0.0.1", port, CONTROL_KEY)
+    relay.connect(10.0)
+    server = make_server(relay, 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    page = browser.new_page(viewport=viewport)
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+        page.wait_for_selector("#app[data-ready=true]")
+        yield Live(relay, page, errors)
+    finally:
+        page.close()
+        server.shutdown()
+        server.server_close()
+        relay.close()
+
+
+def test_the_live_page_follows_a_refbox_and_turns_into_the_replay(browser: Any) -> None:
+    from refbox_helpers import CYAN, SHORT_GAME, WAIT, running_refbox
+
+    with (
+        running_refbox(team_magenta="", rules=SHORT_GAME, start="manual") as box,
+        live_viewer(browser, box.port, {"width": 1200, "height": 800}) as live,
+    ):
+        page = live.page
+        assert page.get_attribute("#app", "data-mode") == "live"
+        page.wait_for_function("document.getElementById('live-status').textContent !== ''")
+        assert page.text_content("#team-cyan") == "A"
+        box.agent("greedy", CYAN)
+        live.start_game(clients=1)
+        box.join()  # fails on a stall, not on a game slowed by the load
+        assert live.relay.done.wait(WAIT), "the relay did not hear the game end"
+        page.wait_for_url("**/replay", timeout=10_000)
+        page.wait_for_selector("#app[data-ready=true]")
+        assert page.get_attribute("#app", "data-mode") == "replay"
+        report = live.relay.report
+        assert report is not None
+        seek(page, report["game-time-end"])
+        assert int(page.get_attribute("#score-cyan", "data-score")) == report["total-points"][0]
+        assert page.locator(".machine").count() == 12
+        assert live.errors == [], live.errors
 
 
 def test_the_live_page_draws_machines_and_robots_while_a_realtime_game_runs(
     browser: Any, tmp_path: Path
 ) -> None:
-    import threading
-
     import numpy as np
     from matplotlib import image
-    from refbox_helpers import CONTROL_KEY, CYAN, MAGENTA, WAIT, running_refbox, wait_until
-
-    from sim_ctrl.viewer.live import LiveRelay, make_server
+    from refbox_helpers import CYAN, MAGENTA, WAIT, running_refbox
 
     # 60 game seconds at 10x: about 6 wall seconds of production. The page is asked
     # for each thing it must show while the game runs live (wait_for_function polls
     # in the page), not sampled every so often: a loaded machine slows the browser.
     rules = {"production_time": 60.0, "overtime": 10.0}
-    with running_refbox(rules=rules, start="manual", time_mode="realtime", time_scale=10.0) as box:
-        relay = LiveRelay("127.0.0.1", box.port, CONTROL_KEY)
-        relay.connect(10.0)
-        server = make_server(relay, 0)
-        threading.Thread(target=server.serve_forever, daemon=True).start()
-        page = browser.new_page(viewport={"width": 1400, "height": 850})
-        errors: list[str] = []
-        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        page.on("pageerror", lambda e: errors.append(str(e)))
-        try:
-            box.agent("greedy", CYAN)
-            box.agent("greedy", MAGENTA)
-            page.goto(f"http://127.0.0.1:{server.server_address[1]}/")
-            page.wait_for_selector("#app[data-ready=true]")
-            connection = relay._connection
-            assert connection is not None
-            wait_until(lambda: len(connection.call("status")["connected"]) == 2)
-            connection.call("start_game")
-            threading.Thread(target=relay.run, daemon=True).start()
+    with (
+        running_refbox(rules=rules, start="manual", time_mode="realtime", time_scale=10.0) as box,
+        live_viewer(browser, box.port, {"width": 1400, "height": 850}) as live,
+    ):
+        box.agent("greedy", CYAN)
+        box.agent("greedy", MAGENTA)
+        live.start_game(clients=2)
 
-            def shown(condition: str, since: Any = None) -> dict[str, Any]:
-                """What the page shows once `condition` holds (JS over `s`, the page
-                now, and `first`) while the game runs live."""
-                found = page.wait_for_function(
-                    f"(first) => {{ const s = ({LIVE_STATE})();"
-                    f" return s.mode === 'live' && s.t > 0 && s.t < 60 && ({condition}) && s; }}",
-                    arg=since,
-                    timeout=WAIT * 1000,
-                )
-                state: dict[str, Any] = found.json_value()
-                return state
+        def shown(condition: str, since: Any = None) -> dict[str, Any]:
+            """What the page shows once `condition` holds (JS over `s`, the page now,
+            and `first`) while the game runs live."""
+            found = live.page.wait_for_function(
+                f"(first) => {{ const s = ({LIVE_STATE})();"
+                f" return s.mode === 'live' && s.t > 0 && s.t < 60 && ({condition}) && s; }}",
+                arg=since,
+                timeout=WAIT * 1000,
+            )
+            state: dict[str, Any] = found.json_value()
+            return state
 
-            first = shown("s.machines === 12 && s.robots.length === 6")
-            moved = shown("s.t > first.t && s.robots.join() !== first.robots.join()", first)
-            busy = shown("s.states.some(state => state !== 'IDLE')")
-            ordered = shown("s.orders >= 1")
-            page.screenshot(path=str(tmp_path / "live.png"))
-            assert relay.done.wait(WAIT), "the game did not end"
-            for state in (first, moved, busy, ordered):
-                assert state["machines"] == 12 and len(state["robots"]) == 6, state
-            pixels = image.imread(str(tmp_path / "live.png"))[..., :3]
-            assert pixels.std() > 0.1
-            assert len(np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
-            assert errors == [], errors
-        finally:
-            page.close()
-            server.shutdown()
-            server.server_close()
-            relay.close()
+        first = shown("s.machines === 12 && s.robots.length === 6")
+        moved = shown("s.t > first.t && s.robots.join() !== first.robots.join()", first)
+        busy = shown("s.states.some(state => state !== 'IDLE')")
+        ordered = shown("s.orders >= 1")
+        live.page.screenshot(path=str(tmp_path / "live.png"))
+        assert live.relay.done.wait(WAIT), "the game did not end"
+        for state in (first, moved, busy, ordered):
+            assert state["machines"] == 12 and len(state["robots"]) == 6, state
+        pixels = image.imread(str(tmp_path / "live.png"))[..., :3]
+        assert pixels.std() > 0.1
+        assert len(np.unique((pixels * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
+        assert live.errors == [], live.errors
