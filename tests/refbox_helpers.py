@@ -266,6 +266,8 @@ class LineClient:
         self._steps_taken = 0
         self._send_lock = threading.Lock()
         self._changed = threading.Condition()
+        self._hold_when: Callable[[Message], bool] | None = None
+        self._held_by: Message | None = None
         self._closing = False
         self._reader = threading.Thread(target=self._read, name="line-client", daemon=True)
         self._reader.start()
@@ -306,16 +308,32 @@ class LineClient:
         with contextlib.suppress(OSError):
             self.sync()
 
-    @contextlib.contextmanager
-    def running(self) -> Iterator[None]:
-        """Autosync inside the block (the game moves on), not after it: the game then
-        waits at this client's next step (up to step_timeout), so what the test does
-        between two blocks does not race a lockstep game that would run on without it."""
-        self.start_autosync()
-        try:
-            yield
-        finally:
-            self.autosync = False
+    def run_until(self, predicate: Callable[[Message], bool], start: int = 0) -> Message:
+        """Let the game run (autosync) until a message from index `start` on satisfies
+        `predicate`; return that message. The reader thread stops syncing the moment
+        it arrives, so the game waits at the step after it however slow the test
+        thread is to go on: a lockstep game runs as fast as its clients answer, and
+        a test thread that turned autosync off itself could be a whole game late.
+        `predicate` sees each message once, in order (it may keep state)."""
+        with self._changed:
+            for message in self.messages[start:]:
+                if predicate(message):
+                    return message
+            self._hold_when = predicate
+            self._held_by = None
+            self.autosync = True
+        with contextlib.suppress(OSError):
+            self.sync()  # the step pending now
+        with self._changed:
+            self._changed.wait_for(lambda: self._held_by is not None or self.closed_by_peer, WAIT)
+            found, self._hold_when = self._held_by, None
+            if found is None:
+                self.autosync = False
+                raise AssertionError(
+                    f"no such message within {WAIT} s (closed by peer: {self.closed_by_peer}); "
+                    f"last: {self.messages[-3:]}"
+                )
+            return found
 
     # ---- receiving -------------------------------------------------------------
     def _read(self) -> None:
@@ -343,8 +361,12 @@ class LineClient:
         with self._changed:
             self.messages.append(message)
             self.received_at.append(time.monotonic())
+            if self._hold_when is not None and self._held_by is None and self._hold_when(message):
+                self._held_by = message
+                self.autosync = False  # before the next step comes in (run_until)
+            answer = self.autosync and message.get("method") == "step"
             self._changed.notify_all()
-        if self.autosync and message.get("method") == "step":
+        if answer:
             with contextlib.suppress(OSError):
                 self.sync()
 

@@ -60,30 +60,35 @@ def code_of(message: dict[str, Any]) -> int | None:
     return error["code"] if isinstance(error, dict) else None
 
 
-def skill_end(client: LineClient, robot: str, skill_id: int) -> dict[str, Any]:
-    """The FINAL or FAILED status of one skill."""
-    found = client.wait_for(
-        lambda m: (
-            m.get("method") == "skill_status"
-            and m["params"]["robot"] == robot
-            and m["params"]["id"] == skill_id
-            and m["params"]["status"] in ("FINAL", "FAILED")
-        )
-    )
-    params: dict[str, Any] = found["params"]
-    return params
-
-
 def run_skill(client: LineClient, robot: str, skill: str) -> dict[str, Any]:
     """Execute a skill, the game running until it ends; return its final status.
 
     The request goes in while the game waits at the client's step, so it is
-    applied at that step however long the test thread took to send it."""
+    applied at that step however long the test thread took to send it; the game
+    waits again at the step after the skill's end (`LineClient.run_until`)."""
+    start = len(client.messages)
     request_id = client.request("exec_skill", {"robot": robot, "skill": skill})
-    with client.running():
-        started = client.response(request_id)
-        assert "error" not in started, started
-        return skill_end(client, robot, started["result"]["id"])
+    skill_id: list[int] = []
+
+    def ended(message: dict[str, Any]) -> bool:
+        if message.get("id") == request_id and "method" not in message:
+            if "error" in message:
+                return True
+            skill_id.append(message["result"]["id"])
+            return False
+        params = message.get("params") or {}
+        return bool(
+            skill_id
+            and message.get("method") == "skill_status"
+            and params.get("robot") == robot
+            and params.get("id") == skill_id[0]
+            and params.get("status") in ("FINAL", "FAILED")
+        )
+
+    end = client.run_until(ended, start)
+    assert "error" not in end, end
+    params: dict[str, Any] = end["params"]
+    return params
 
 
 # ---- item 1: one line voids a game --------------------------------------------------
