@@ -140,7 +140,9 @@ def game_objects(
 def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
     on_engine: DockerEngine, tmp_path: Path, store: JobStore
 ) -> None:
-    # A realtime game of 15 s, so that the runner dies while it is played.
+    # The first try is a realtime game of 15 s, so that the runner dies while it is
+    # played; the second plays the job in lockstep (the runner renders the templates
+    # it is given), a second or so instead of another 15.
     templates = templates_copy(
         tmp_path,
         [
@@ -154,14 +156,13 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
             "overtime=0",
         ],
     )
+    lockstep = templates_copy(tmp_path, [], name="lockstep")
     job = create_sim_job(store, TemplateRenderer(templates), T, "greedy", "idle", seed=4)
     lease = ["--lease-seconds", "2", "--heartbeat-seconds", "0.3", "--include-recently-failed"]
     command = [
         str(RUN_SIM_JOBS),
         "--db",
         str(tmp_path / "docker.sqlite"),
-        "--templates",
-        str(templates),
         "--backend",
         "docker",
         "--no-progress",
@@ -169,7 +170,7 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
     ]
     env = on_engine.env()
     first = subprocess.Popen(
-        [*command, "--worker", "first"],
+        [*command, "--templates", str(templates), "--worker", "first"],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -193,7 +194,11 @@ def test_a_runner_killed_mid_game_leaves_nothing_once_another_completes_the_job(
         )  # a dead runner tears nothing down
         time.sleep(2.5)  # the lease runs out
         second = subprocess.run(
-            [*command, "--worker", "second"], env=env, capture_output=True, text=True, timeout=WAIT
+            [*command, "--templates", str(lockstep), "--worker", "second"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=WAIT,
         )
     finally:
         if first.poll() is None:
