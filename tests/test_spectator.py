@@ -120,18 +120,26 @@ def test_a_skill_entry_is_sent_without_its_id_and_message() -> None:
 
 
 def test_a_controller_that_follows_late_gets_the_field_and_every_point_entry() -> None:
+    # A lockstep game, held at the step after its first points by a robot client of
+    # cyan (its team's clients are all waited for) while the late controller joins.
     rules = {"production_time": 150.0, "overtime": 10.0}
-    settings = {"time_mode": "realtime", "time_scale": 25.0, "start_timeout": 30.0}
-    with running_refbox(rules=rules, start="manual", **settings) as box:
+    with running_refbox(rules=rules, start="manual") as box:
         early = box.client()
         early.hello(**CONTROLLER)
         box.agent("greedy", CYAN)
         box.agent("greedy", MAGENTA)
-        wait_until(lambda: len(early.result("status")["connected"]) == 2)
+        holder = box.client(CYAN, role="robot", robot="C-R3")
+        wait_until(lambda: len(early.result("status")["connected"]) == 3)
         early.result("start_game")
-        early.wait_for(lambda m: m.get("method") == "points")  # the game has points
+        holder.run_until(
+            lambda m: (
+                m.get("method") == "game_state"
+                and m["params"]["points_cyan"] + m["params"]["points_magenta"] > 0
+            )
+        )
         late = box.client()
         late.hello(**CONTROLLER)
+        holder.start_autosync()
         for client in (early, late):
             client.wait_for(lambda m: m.get("method") == "game_over")
         report = json.loads(json.dumps(box.join()))
