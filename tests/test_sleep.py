@@ -25,7 +25,7 @@ from refbox_helpers import (
 from scripted import Awake
 
 from sim_ctrl.agents import make_agent
-from sim_ctrl.agents.clips.robot import TEAM_MESSAGE, ClipsRobot
+from sim_ctrl.agents.clips.robot import TEAM_MESSAGE, BoardWait, ClipsRobot
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
 from sim_ctrl.protocol.client import sync_params
@@ -103,7 +103,7 @@ def test_the_sdk_says_how_long_an_agent_sleeps() -> None:
     idle = make_agent("idle")
     assert sync_params(idle) == {
         "sleep_until": "news",
-        "not_news": ["order_info", "results", "robot_info", "skill_running"],
+        "not_news": ["order_info", "results", "robot_info", "skill_running", "team_message"],
         "news_machines": [],
     }
 
@@ -546,3 +546,19 @@ def test_the_clips_team_wakes_for_the_machines_any_robot_waits_on() -> None:
     assert team.news_machines() == {"C-BS", "C-DS"}
     robots[1].news_machines = lambda: None
     assert team.news_machines() is None
+
+
+def test_a_busy_clips_robot_sleeps_through_its_teammates_messages() -> None:
+    game = Game(1, TeamSetup("A", None))
+    robot = ClipsRobot()
+    robot.setup({**game.referee.hello(Team.CYAN), "role": "robot", "robot": "C-R1"})
+    assert "team_message" not in robot.not_news()  # choosing: the rules read the board
+    robot._tasks = {"C-R1": _Running(nothing(), Skill("C-R1", "x"))}
+    assert "team_message" in robot.not_news()
+    robot._tasks = {"C-R1": _Running(nothing(), BoardWait(lambda w: False, wakes=math.inf))}
+    assert "team_message" not in robot.not_news()  # waiting in line for a lock
+    inbox = Inbox()
+    inbox.ask(math.inf, parse_not_news(["team_message"]))
+    note = msg.notification(TEAM_MESSAGE, {"from": "C-R2", "message": {"kind": "cap"}})
+    assert inbox.offer(1.0, [note], lambda: tick(1.0)) is None
+    assert inbox.offer(2.0, [running("C-R1")], lambda: tick(2.0)) == [note, running("C-R1")]

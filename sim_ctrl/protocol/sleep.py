@@ -32,7 +32,9 @@ ROBOT_INFO = msg.ROBOT_INFO
 """`robot_info`: a robot of the team moved, grabbed or dropped, a skill changed."""
 ORDER_INFO = msg.ORDER_INFO
 """`order_info`: an order was activated, or one of ours was delivered."""
-NOT_NEWS_KINDS = (RESULTS, SKILL_RUNNING, ROBOT_INFO, ORDER_INFO)
+TEAM_MESSAGE = msg.TEAM_MESSAGE
+"""`team_message`: what a teammate said on the team channel."""
+NOT_NEWS_KINDS = (RESULTS, SKILL_RUNNING, ROBOT_INFO, ORDER_INFO, TEAM_MESSAGE)
 """The vocabulary of `sync`'s `not_news` (and of `Agent.not_news`)."""
 ROUTINE_KINDS = frozenset({RESULTS, SKILL_RUNNING, ROBOT_INFO})
 """The kinds that follow from the team's own requests (answers, skills

@@ -59,10 +59,16 @@ CHORE_CLAIM_TIMEOUT = 10.0
 """Game seconds a chore's claim may take to be decided (one step, normally)."""
 CHORE_AVOID = 30.0
 """Game seconds a machine is left alone after a chore there failed."""
+TEAM_KINDS = frozenset({TEAM_MESSAGE})
+"""What `not_news` adds while the robot is busy (sim_ctrl.protocol.sleep kinds)."""
 NEVER = 1.0e9
 """What `next-wake` (tasks.clp) answers when no time condition is pending."""
 START_MARGIN = 40.0
 """Game seconds a product is started earlier than its estimate says (waits, contention)."""
+
+
+class BoardWait(WaitUntil):
+    """A wait whose predicate reads the board (claims): team messages are news."""
 
 
 @dataclass
@@ -454,6 +460,20 @@ class ClipsRobot(TaskAgent):
         self._idle_until = math.inf if wake >= NEVER else wake
         return None
 
+    def not_news(self) -> frozenset[str]:
+        """TaskAgent.not_news, and teammates' messages while the robot runs a skill,
+        a prepare or waits on a machine or the clock: the board they change is read
+        by its lock waits and its rules only, and folded in before its task goes on
+        (`fold`), in the order it was told."""
+        kinds = super().not_news()
+        running = self._tasks.get(self.robot)
+        action = running.action if running is not None else None
+        if isinstance(action, (Skill, Prepare)) or (
+            isinstance(action, WaitUntil) and not isinstance(action, BoardWait)
+        ):
+            return kinds | TEAM_KINDS
+        return kinds
+
     def sleep_until(self) -> float:
         """Until when this robot needs no call without news (`Agent.sleep_until`).
 
@@ -566,7 +586,7 @@ class ClipsRobot(TaskAgent):
             if self.number not in self.board.claims.get(machine, {}):
                 self._claim(machine)
             yield from self._off_the_side()
-            yield WaitUntil(
+            yield BoardWait(
                 lambda w: self._holds(machine),
                 timeout=LOCK_TIMEOUT,
                 what=f"the {machine} lock",
@@ -585,7 +605,7 @@ class ClipsRobot(TaskAgent):
         if self.board.claims.get(resource):
             return False
         self._claim(resource)
-        yield WaitUntil(
+        yield BoardWait(
             lambda w: self._pending_claims.get(resource, self._step_no) < self._step_no,
             timeout=CHORE_CLAIM_TIMEOUT,
             what=f"the {resource} claim",
