@@ -286,8 +286,9 @@ def test_a_tcp_game_takes_the_steps_of_the_game_in_process(
         RulesConfig.from_dict(rules),
     ).play()
     assert awake["events"] == in_process["events"]
-    # A generous step timeout: a skipped step on a busy machine would change the game.
-    with running_refbox(seed=seed, rules=rules, step_timeout=30.0) as box:
+    # Generous timeouts: a skipped step, or a team that says hello after the start,
+    # on a busy machine would change the game.
+    with running_refbox(seed=seed, rules=rules, step_timeout=30.0, start_timeout=30.0) as box:
         agents = [box.agent(cyan, CYAN), box.agent(magenta, MAGENTA)]
         report = box.join(6 * WAIT)
         for agent in agents:
@@ -361,7 +362,7 @@ def test_clips_robot_connections_play_the_game_of_clips_in_process() -> None:
         TeamSetup("B", make_agent("greedy"), agent_name="B"),
         RulesConfig.from_dict(rules),
     ).play()
-    with running_refbox(seed=3, rules=rules, step_timeout=30.0) as box:
+    with running_refbox(seed=3, rules=rules, step_timeout=30.0, start_timeout=30.0) as box:
         agents = []
         for n in (1, 2, 3):
             # One after the other: a step's requests are applied in connection order.
