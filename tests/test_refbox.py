@@ -915,3 +915,27 @@ def test_a_sync_says_its_sleep_again_or_anew_and_a_bad_one_is_still_refused() ->
         assert inbox.not_news == frozenset() and inbox.news_machines is None
         cyan.start_autosync()
         box.join(WAIT)
+
+
+@pytest.mark.parametrize("where", ["first instant", "after a sync"])
+def test_a_failure_in_the_lockstep_loop_ends_the_refbox_run_with_it(
+    where: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The game runs on from callbacks (a sync read, a timer): what one raises
+    # still ends RefboxServer.run with it, as a bug in the game's task always did.
+    with running_refbox(rules=SHORT_GAME) as box:
+        engine = box.server.game.engine
+        calls = {"n": 0}
+        run_instant = engine.run_instant
+
+        def failing() -> bool:
+            calls["n"] += 1
+            if where == "first instant" or calls["n"] > 3:
+                raise RuntimeError("simulated bug")
+            return run_instant()
+
+        monkeypatch.setattr(engine, "run_instant", failing)
+        box.client(CYAN, autosync=True)
+        box.client(MAGENTA, autosync=True)
+        with pytest.raises(RuntimeError, match="simulated bug"):
+            box.join(WAIT)

@@ -49,6 +49,7 @@ _ROUND = 1  # the next round of this instant
 _FINISH = 2  # the round's wait is over
 _YIELDED = 3  # the event loop ran once: on to the next instant
 _NEXT = 4  # on to the next instant
+_OVER = 5  # a stage of the round's wait is over (its syncs are in, or its time is up)
 
 
 @dataclass(eq=False)
@@ -146,6 +147,10 @@ class Clock:
                     return True
                 state.rounds, state.waited = 0, False
                 stage = _ROUND
+            if stage == _OVER:
+                if self._charges(state):
+                    return False
+                stage = _FINISH
             if stage == _FINISH:
                 self._finish_round(state)
                 state.rounds += 1
@@ -241,14 +246,16 @@ class Clock:
             self._round_over()
 
     def _round_over(self) -> None:
+        """The running stage of the round is over: go on (`_charges`)."""
+        self._drop_round()
+        self._advance(_OVER)
+
+    def _charges(self, state: _Lockstep) -> bool:
         """Charge each team the time until its last client synced (a team whose
         clock ran out is not waited for again: it plays on at whatever speed it
         answers); wait the rest of the step timeout for the other teams' clients
-        still pending (with two teams, two stages at most), or finish the round."""
-        state = self._lockstep
-        self._drop_round()
-        if state is None or state.over.done():
-            return
+        still pending (with two teams, two stages at most): return whether it
+        waits again (else the round is over)."""
         loop = self._loop
         assert loop is not None
         now = loop.time()
@@ -266,9 +273,9 @@ class Clock:
             c for c in pending if c.awaiting_sync and not c.closed and self._clock_left(c.team) > 0
         }
         if pending and self._wait_stage(state, pending, now):
-            return
+            return True
         state.pending = set()
-        self._advance(_FINISH)
+        return False
 
     def _arm_round(self, round_: _Round, seconds: float) -> None:
         """Wait for the clients of `round_`, at most `seconds`. No timer of its own:
