@@ -160,7 +160,7 @@ def test_games_go_to_the_least_used_cpu_and_share_when_there_are_more() -> None:
     first, second, third = placer.place(), placer.place(), placer.place()
     assert first is not None and second is not None and third is not None
     assert {first.cpu_list, second.cpu_list} == {"3", "5"}
-    assert placer.games() == {3: 2, 5: 1} if third.cpu_list == "3" else {3: 1, 5: 2}
+    assert placer.games() == ({3: 2, 5: 1} if third.cpu_list == "3" else {3: 1, 5: 2})
     placer.release(first)
     placer.release(third)
     fourth = placer.place()
@@ -175,7 +175,7 @@ def test_only_lockstep_games_are_placed_and_off_places_nothing() -> None:
     assert placement.place_game("auto", lockstep, placer) is not None
     assert placement.place_game("auto", realtime, placer) is None
     assert placement.place_game("off", lockstep, placer) is None
-    assert placer.games() == {0: 1, 1: 0}
+    assert sorted(placer.games().values()) == [0, 1]  # the lockstep game only
 
 
 def test_the_mode_comes_from_the_option_the_variable_or_the_default() -> None:

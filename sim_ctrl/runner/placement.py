@@ -71,9 +71,11 @@ class Placer:
         self.cpus = chosen
         self._games = dict.fromkeys(chosen, 0)
         self._lock = threading.Lock()
-        self._turn = 0
+        self._turn = os.getpid() % len(chosen)
         """Where the search for the least-used CPU starts: ties rotate, so a runner
-        that plays one game at a time does not keep every game on its first CPU."""
+        that plays one game at a time does not keep every game on its first CPU, and
+        runners (or benchmarks) that cannot see each other do not all start on the
+        same one."""
 
     def place(self) -> Placement | None:
         """One CPU for a game (release it with `release`); None when the set has one CPU
