@@ -9,13 +9,19 @@ steps (`Agent.step` calls) per 900 s game:
 - `awake`: called every round that brings the team anything;
 - `ticks`: sleeping through the game_state tick only (`Agent.sleep_until`);
 - `now`: as the agents play, also sleeping through what they already know
-  (`Agent.not_news`: answers to their own requests, skill starts, robot_info).
+  (`Agent.not_news`: answers to their own requests, skill starts, robot_info;
+  while their robots are busy order_info and teammates' messages) and the
+  changes of machines they do not wait on (`Agent.news_machines`).
 
 With `--kinds`, the rounds of the `now` games by what woke the agent (`clock`:
 its sleep_until had passed; `awake`: it asked for every round; else the kinds
-of news in the batch) and what the step did (`sent` requests; `actions`: no
-request, but a robot's task moved on; `nothing`): the next candidates to cut.
-Deterministic: only the seconds depend on the machine.
+of news in the batch, a machine_info only if a machine it named changed) and
+what the step did (`sent` requests; `actions`: no request, but a robot's task
+moved on, told by the identity of its task and action, so a task ended and
+one made anew at the same address counts as `nothing`; `nothing`): the next
+candidates to cut. For clips the steps are the team's in process; over TCP
+each robot connection sleeps on its own. Deterministic: only the seconds
+depend on the machine.
 """
 
 from __future__ import annotations
