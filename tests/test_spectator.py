@@ -33,6 +33,9 @@ def play_followed(seed: int = 3) -> tuple[Heard, Heard, dict[str, Any]]:
         quiet.result("hello", {**CONTROLLER, "follow": False})
         box.agent("greedy", CYAN)
         box.agent("greedy", MAGENTA)
+        # Started before both agents said hello, a team would miss the start (and
+        # the game's events would depend on how fast the agents came up).
+        wait_until(lambda: not quiet.result("status")["missing"], what="both agents' hello")
         follower.result("start_game")
         follower.wait_for(lambda m: m.get("method") == "game_over")
         quiet.wait_for(lambda m: m.get("method") == "game_over")
