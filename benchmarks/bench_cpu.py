@@ -309,8 +309,9 @@ def tcp_game(seed: int, placed: bool) -> TcpGame:
     cpus = placement.place_game(mode, [(argv, {}) for argv in (refbox, *agents)])
     pin = placement.affinity_hook(cpus)
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "preexec_fn": pin}
-    processes = [subprocess.Popen(refbox, **quiet)]  # type: ignore[call-overload]
+    processes: list[subprocess.Popen[str]] = []
     try:
+        processes.append(subprocess.Popen(refbox, **quiet))  # type: ignore[call-overload]
         connection = Connection("127.0.0.1", port, 30.0)
         status = connection.call("hello", {"role": "controller", "key": "bench", "follow": False})
         processes += [
@@ -332,6 +333,10 @@ def tcp_game(seed: int, placed: bool) -> TcpGame:
         wall = time.perf_counter() - start
         spent = [on_cpu(p.pid) - cpu for p, cpu in zip(processes, before, strict=True)]
         connection.close()
+    except BaseException:
+        for process in processes:
+            process.kill()
+        raise
     finally:
         for process in processes:
             process.wait(timeout=30)

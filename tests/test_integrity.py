@@ -106,6 +106,25 @@ POISON_LINES: list[tuple[bytes, int]] = [
 ]
 
 
+def test_an_integer_too_large_for_a_float_is_refused_as_no_number() -> None:
+    """JSON allows integers of any size (the wire reads up to 4,300 digits): as a
+    pose or a path's start they are INVALID_PARAMS like any other non-number,
+    not a referee failure (float() of one overflows)."""
+    huge = int("9" * 400)
+    assert msg.is_number(10**308) and msg.is_number(-(10**308)) and msg.is_number(2.5)
+    assert not msg.is_number(huge) and not msg.is_number(-huge) and not msg.is_number(True)
+    from sim_ctrl.protocol.vocabulary import Team
+    from sim_ctrl.sim.game import Game, TeamSetup
+
+    game = Game(1, TeamSetup("A", Agent()))
+    for method, params in (
+        ("send_beacon", {"robot": "C-R1", "pose": {"x": huge, "y": 0}}),
+        ("search_path", {"from": {"x": 0, "y": -huge}, "to": "C-BS-I"}),
+    ):
+        answer = game.referee.handle(Team.CYAN, {"method": method, "params": params, "id": 1})
+        assert answer is not None and answer["error"]["code"] == msg.INVALID_PARAMS, answer
+
+
 def test_no_line_a_team_sends_ends_the_game_or_the_refbox(
     caplog: pytest.LogCaptureFixture,
 ) -> None:

@@ -51,9 +51,9 @@ GRAB_ATTEMPTS = 3
 ENTRY_SPACING = 6.0
 """Seconds between the robots' drives into the field (the entry holds one robot)."""
 FREE_STATES = frozenset({"IDLE", "WAIT-IDLE"})
+"""Machine states in which a prepare will be taken now or within the 5 s of WAIT-IDLE."""
 KEPT_STATES = frozenset({"PREPARED", "DOWN"})
 """States in which the time a machine's state was seen matters (news_machines)."""
-"""Machine states in which a prepare will be taken now or within the 5 s of WAIT-IDLE."""
 
 
 class GreedyTasks(TaskAgent):

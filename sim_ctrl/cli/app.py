@@ -191,7 +191,10 @@ def command_app(function: Callable[..., Any], name: str) -> App:
 
 def console_command(function: Callable[..., Any], name: str) -> tuple[App, Callable[[], None]]:
     """The console script `name` whose one command is `function`: its app (the tests
-    invoke it) and its `main` (pyproject.toml's entry point), which `run`s the app."""
+    invoke it) and its `main` (pyproject.toml's entry point), which `run`s the app.
+    The game's own scripts (rcll-refbox, run-game, rcll-agent) use
+    `sim_ctrl.cli.base.console_script` instead, which makes the app only when it is
+    needed, so a game process imports no typer; this module imports typer anyway."""
     app = command_app(function, name)
 
     def main() -> None:

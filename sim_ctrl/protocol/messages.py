@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import reprlib
+import sys
 from typing import Any
 
 PROTOCOL_VERSION = "1.0"
@@ -127,11 +128,13 @@ def short_repr(value: Any) -> str:
 
 
 def is_number(value: Any) -> bool:
-    """A finite JSON number (not a bool, NaN or infinity)."""
-    return type(value) is int or (
-        isinstance(value, _NUMBER_TYPES) and not isinstance(value, bool) and math.isfinite(value)
-    )
+    """A finite JSON number (not a bool, NaN or infinity; an integer too large
+    for a float, which JSON allows, is not one either)."""
+    if type(value) is int:
+        return -_FLOAT_MAX <= value <= _FLOAT_MAX
+    return isinstance(value, NUMBER_TYPES) and not isinstance(value, bool) and math.isfinite(value)
 
 
-_NUMBER_TYPES = (int, float)
+NUMBER_TYPES = (int, float)
 """For isinstance: a tuple, not `int | float`, which makes a union object per call."""
+_FLOAT_MAX = sys.float_info.max

@@ -114,7 +114,7 @@ class Connection(asyncio.BufferedProtocol):
             self._handle_items(items, start, throttle_first)
         finally:
             server._reading = False
-        server._input_done()
+            server._input_done()  # also when handling raised: a completed round goes on
 
     def _handle_items(
         self, items: list[bytes | WireError], start: int, throttle_first: bool

@@ -25,6 +25,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, NoReturn
 
+from sim_ctrl.protocol.messages import NUMBER_TYPES
 from sim_ctrl.protocol.vocabulary import MachineSide, ShelfSpot, Team
 
 _log = logging.getLogger(__name__)
@@ -50,8 +51,6 @@ _IDENT_CHARS = _IDENT_START | _DIGITS
 _QUOTES = frozenset("\"'")
 _ESCAPES: Mapping[str, str] = {'"': '"', "'": "'", "\\": "\\", "n": "\n", "r": "\r", "t": "\t"}
 _ESCAPE_OF: Mapping[str, str] = {"\\": "\\\\", '"': '\\"', "\n": "\\n", "\r": "\\r", "\t": "\\t"}
-_NUMBER_TYPES = (int, float)
-"""For isinstance: a tuple, not `int | float`, which makes a union object per call."""
 _ESCAPE_TABLE = {ord(char): escaped for char, escaped in _ESCAPE_OF.items()}
 """`_ESCAPE_OF` for str.translate (one pass in C)."""
 
@@ -514,7 +513,7 @@ class _Arg:
                 raise problem()
             return value
         if self.kind == "number":
-            if isinstance(value, bool) or not isinstance(value, _NUMBER_TYPES):
+            if isinstance(value, bool) or not isinstance(value, NUMBER_TYPES):
                 raise problem()
             try:
                 number = float(value)
