@@ -3,8 +3,9 @@
 Run with `.venv/bin/python benchmarks/bench_refbox.py` (after `scripts/setup`).
 
 1. Lockstep: greedy vs greedy as three processes (rcll-refbox + two
-   rcll-agent) over TCP; wall time per game from starting the refbox to its
-   exit, median over --tcp-seeds seeds (goal <= 2 s).
+   rcll-agent) over TCP, placed on one CPU as run-sim-jobs places a lockstep
+   game (`sim_ctrl.runner.placement`); wall time per game from starting the
+   refbox to its exit, median over --tcp-seeds seeds (goal <= 2 s).
 2. Realtime at --scale (10): a client records the game time of every
    game_state against the wall clock; worst deviation from scale x wall time
    (goal within 1 %). --realtime-seconds sets the production time (game s).
@@ -29,6 +30,7 @@ from sim_ctrl.agents import AGENTS, make_agent
 from sim_ctrl.protocol.client import Connection
 from sim_ctrl.refbox.server import RefboxServer
 from sim_ctrl.refbox.settings import RefboxSettings
+from sim_ctrl.runner import placement
 from sim_ctrl.sim.game import Game, TeamSetup
 
 BIN = Path(sys.executable).parent
@@ -45,6 +47,8 @@ def free_port() -> int:
 
 def tcp_game(seed: int) -> tuple[float, list[int]]:
     port = str(free_port())
+    cpus = placement.place_game("auto", [([str(BIN / "rcll-refbox")], {})])
+    pin = placement.affinity_hook(cpus)
     start = time.perf_counter()
     refbox = subprocess.Popen(
         [
@@ -65,6 +69,7 @@ def tcp_game(seed: int) -> tuple[float, list[int]]:
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
+        preexec_fn=pin,
     )
     agents = [
         subprocess.Popen(
@@ -82,6 +87,7 @@ def tcp_game(seed: int) -> tuple[float, list[int]]:
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            preexec_fn=pin,
         )
         for team, color, key in (("A", "CYAN", "ka"), ("B", "MAGENTA", "kb"))
     ]
@@ -89,6 +95,7 @@ def tcp_game(seed: int) -> tuple[float, list[int]]:
     wall = time.perf_counter() - start
     for agent in agents:
         agent.wait(timeout=30)
+    placement.placer().release(cpus)
     import json
 
     report = json.loads(out.strip().splitlines()[-1])

@@ -247,6 +247,28 @@ def test_off_and_realtime_games_leave_the_affinity_alone(
         assert set(map(json.dumps, report.values())) == {json.dumps(ALLOWED)}
 
 
+@two_cpus
+def test_a_launch_that_fails_gives_its_cpu_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    shared = placement.Placer(ALLOWED[:2])
+    backend = LocalBackend(teardown_timeout=2.0, placer=shared)
+    start = backend._start
+    placed_while_starting: list[int] = []
+
+    def start_then_fail(handle: LocalHandle, plan: Any) -> Any:
+        placed_while_starting.append(sum(shared.games().values()))
+        if len(placed_while_starting) == 2:
+            raise OSError("the agent's container could not be started")
+        return start(handle, plan)
+
+    monkeypatch.setattr(backend, "_start", start_then_fail)
+    with pytest.raises(OSError, match="could not be started"):
+        backend.launch(game(context(3).namespace, probe(tmp_path)), context(3))
+    assert placed_while_starting == [1, 1]  # the game held a CPU while it started
+    assert shared.games() == {ALLOWED[0]: 0, ALLOWED[1]: 0}  # and gave it back
+
+
 # ---- a whole tournament: the real entry points, and the same results ----------------------
 class RecordingBackend(LocalBackend):
     """Records the affinity of each started process right after launch (they all live
