@@ -20,18 +20,15 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
+from played import tournament_reports
 from typer.testing import CliRunner
 
 from sim_ctrl.cli.main import app
 from sim_ctrl.config import CPU_PLACEMENT, ENV_CPU_PLACEMENT
-from sim_ctrl.jobs.render import TemplateRenderer
-from sim_ctrl.jobs.tournament import create_tournament
 from sim_ctrl.runner import placement
 from sim_ctrl.runner.backends import forkserver
 from sim_ctrl.runner.backends.base import GameContext
 from sim_ctrl.runner.backends.local import LocalBackend, LocalHandle
-from sim_ctrl.runner.controller import RunOptions, run_sim_jobs
-from sim_ctrl.store.base import open_store
 from sim_ctrl.testing import templates_copy
 
 WAIT = 30.0
@@ -285,29 +282,14 @@ class RecordingBackend(LocalBackend):
 
 
 def reports(tmp_path: Path, templates: Path, mode: str) -> dict[str, Any]:
-    url = f"sqlite:///{tmp_path / f'jobs-{mode}.sqlite'}"
-    renderer = TemplateRenderer(templates)
-    store = open_store(url)
-    create_tournament(store, renderer, "P", ["greedy", "idle"], 1, seed=17)
-    store.close()
-    summary = run_sim_jobs(
-        url,
-        renderer,
+    return tournament_reports(
+        tmp_path / f"jobs-{mode}.sqlite",
+        templates,
+        "P",
+        ("greedy", "idle"),
+        17,
         lambda: RecordingBackend(teardown_timeout=5.0, cpu_placement=mode),
-        RunOptions(tournament="P", parallel=2, worker="w"),
     )
-    assert [o.result for o in summary.outcomes] == ["completed", "completed"]
-    store = open_store(url)
-    try:
-        found = store.reports("P")
-    finally:
-        store.close()
-    for report in found.values():
-        report.pop("start-time")
-        report.pop("end-time")
-        for agent in report["agents"].values():
-            agent["wait_budget"].pop("used")  # wall seconds spent waiting for the agent
-    return found
 
 
 def test_a_tournament_runs_placed_with_the_same_reports_as_unplaced(tmp_path: Path) -> None:

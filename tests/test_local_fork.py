@@ -24,17 +24,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from played import tournament_reports
 from processes import alive
 from refbox_helpers import wait_until
 
-from sim_ctrl.jobs.render import TemplateRenderer
-from sim_ctrl.jobs.tournament import create_tournament
 from sim_ctrl.lifeline import RUNNER_ENV
 from sim_ctrl.runner.backends import forkserver
 from sim_ctrl.runner.backends.base import GameContext
 from sim_ctrl.runner.backends.local import NAMESPACE_ENV, LocalBackend, LocalHandle
-from sim_ctrl.runner.controller import RunOptions, run_sim_jobs
-from sim_ctrl.store.base import open_store
 from sim_ctrl.testing import templates_copy
 
 WAIT = 30.0
@@ -363,29 +360,10 @@ def test_a_killed_fork_server_ends_its_children_and_a_new_one_takes_over(
 
 # ---- determinism ---------------------------------------------------------------------------
 def reports(tmp_path: Path, templates: Path, forks: bool) -> dict[str, Any]:
-    url = f"sqlite:///{tmp_path / f'jobs-{forks}.sqlite'}"
-    renderer = TemplateRenderer(templates)
-    store = open_store(url)
-    create_tournament(store, renderer, "D", ["greedy", "pddl"], 1, seed=21)
-    store.close()
-    summary = run_sim_jobs(
-        url,
-        renderer,
-        lambda: LocalBackend(fork_server=forks),
-        RunOptions(tournament="D", parallel=2, worker="w"),
+    db = tmp_path / f"jobs-{forks}.sqlite"
+    return tournament_reports(
+        db, templates, "D", ("greedy", "pddl"), 21, lambda: LocalBackend(fork_server=forks)
     )
-    assert [o.result for o in summary.outcomes] == ["completed", "completed"]
-    store = open_store(url)
-    try:
-        found = store.reports("D")
-    finally:
-        store.close()
-    for report in found.values():
-        report.pop("start-time")
-        report.pop("end-time")
-        for agent in report["agents"].values():
-            agent["wait_budget"].pop("used")  # wall seconds spent waiting for the agent
-    return found
 
 
 def test_the_same_seeds_give_the_same_reports_forked_and_exec_d(tmp_path: Path) -> None:
