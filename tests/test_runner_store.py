@@ -28,6 +28,7 @@ from sim_ctrl.runner import controller
 from sim_ctrl.runner.backends.local import LocalBackend
 from sim_ctrl.runner.controller import Result, RunOptions
 from sim_ctrl.store.base import JobStore, open_store
+from sim_ctrl.store.records import Claim, Job
 from sim_ctrl.testing import templates_copy
 
 WAIT = 30.0
@@ -168,13 +169,19 @@ def _mongo(client: Any, database: str = "sim_ctrl") -> JobStore:
     return MongoJobStore(client, database, url="mongomock://")
 
 
+def _claimed(store: JobStore, renderer: TemplateRenderer) -> tuple[Job, Claim]:
+    """A new job of tournament T (greedy vs idle), claimed by worker w."""
+    job = create_sim_job(store, renderer, "T", "greedy", "idle")
+    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
+    assert claim is not None
+    return job, claim
+
+
 def test_a_dropped_mongodb_database_makes_every_write_an_error() -> None:
     mongomock = pytest.importorskip("mongomock")
     client = mongomock.MongoClient()
     store = _mongo(client)
-    job = create_sim_job(store, TemplateRenderer(default_templates_dir()), "T", "greedy", "idle")
-    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
-    assert claim is not None
+    job, claim = _claimed(store, TemplateRenderer(default_templates_dir()))
     client.drop_database("sim_ctrl")
     with pytest.raises(StoreGoneError, match="MongoDB store mongomock:// was dropped"):
         store.heartbeat(job.name, claim.token, 5)
@@ -191,9 +198,7 @@ def test_a_dropped_mongodb_jobs_collection_makes_every_write_an_error() -> None:
     client = mongomock.MongoClient()
     renderer = TemplateRenderer(default_templates_dir())
     store = _mongo(client)
-    job = create_sim_job(store, renderer, "T", "greedy", "idle")
-    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
-    assert claim is not None
+    job, claim = _claimed(store, renderer)
     client["sim_ctrl"]["jobs"].drop()  # the rest of the database stays
     with pytest.raises(StoreGoneError, match="mongomock:// lost its jobs collection"):
         store.heartbeat(job.name, claim.token, 5)
@@ -214,12 +219,9 @@ def test_a_dropped_mongodb_reports_collection_is_noticed_before_a_report_is_writ
     client = mongomock.MongoClient()
     renderer = TemplateRenderer(default_templates_dir())
     store = _mongo(client)
-    first = create_sim_job(store, renderer, "T", "greedy", "idle")
-    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
-    assert claim is not None and store.complete(first.name, claim.token, {"points": 1})
-    job = create_sim_job(store, renderer, "T", "greedy", "idle")
-    claim = store.claim("w", lease_seconds=5, retry_backoff_seconds=0)
-    assert claim is not None
+    first, claim = _claimed(store, renderer)
+    assert store.complete(first.name, claim.token, {"points": 1})
+    job, claim = _claimed(store, renderer)
     client["sim_ctrl"]["reports"].drop()  # the first game's report is gone
     with pytest.raises(StoreGoneError, match="mongomock:// lost its reports collection"):
         store.complete(job.name, claim.token, {"points": 1})
