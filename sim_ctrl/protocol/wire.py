@@ -56,18 +56,11 @@ def encode(message: dict[str, Any]) -> bytes:
         ValueError: the message holds NaN or an infinity (not JSON).
     """
     if isinstance(message, dict) and "jsonrpc" not in message:
-        try:
-            body = orjson.dumps(message)
-        except TypeError:
-            pass
-        else:
-            # orjson writes NaN and the infinities as null: a null is a None only
-            # where the message holds no such float (a game's report has hundreds of
-            # nulls: the stdlib took 10 ms to write one, the check 0.5 ms).
-            if body.isascii() and (b"null" not in body or _finite(message)):
-                # The version spliced in front: the same bytes as encoding a copy
-                # with "jsonrpc" first, without the copy.
-                return _VERSION_BYTES + body[1:] + b"\n" if len(body) > 2 else _EMPTY
+        body = _orjson_as_stdlib(message)
+        if body is not None:
+            # The version spliced in front: the same bytes as encoding a copy
+            # with "jsonrpc" first, without the copy.
+            return _VERSION_BYTES + body[1:] + b"\n" if len(body) > 2 else _EMPTY
     return _stdlib_encode(message)
 
 
@@ -75,14 +68,26 @@ def dumps(value: Any) -> str:
     """`json.dumps(value, separators=(",", ":"))` (but for the spelling of some
     floats, as `encode`), written by orjson where it writes the same: a game's
     report (190 KB) in 0.5 ms instead of 10."""
+    body = _orjson_as_stdlib(value)
+    if body is not None:
+        return body.decode("ascii")
+    return json.dumps(value, separators=(",", ":"))
+
+
+def _orjson_as_stdlib(value: Any) -> bytes | None:
+    """`value` as orjson writes it when those are the stdlib's compact bytes (but
+    for the spelling of some floats); None where the stdlib must decide: what
+    orjson refuses (integers beyond 64 bits, non-string keys), non-ASCII text
+    (which it does not escape), and NaN or an infinity, which it writes as null:
+    a null is a None only where the value holds no such float (a game's report
+    has hundreds of nulls: the stdlib took 10 ms to write one, the check 0.5 ms)."""
     try:
         body = orjson.dumps(value)
     except TypeError:
-        pass
-    else:
-        if body.isascii() and (b"null" not in body or _finite(value)):
-            return body.decode("ascii")
-    return json.dumps(value, separators=(",", ":"))
+        return None
+    if body.isascii() and (b"null" not in body or _finite(value)):
+        return body
+    return None
 
 
 def _finite(value: Any) -> bool:
