@@ -43,6 +43,8 @@ from refbox_helpers import (
 from sim_ctrl.agents import make_agent
 from sim_ctrl.protocol import messages as msg
 from sim_ctrl.protocol.agent import Agent
+from sim_ctrl.protocol.vocabulary import Team
+from sim_ctrl.sim.game import Game, TeamSetup
 from sim_ctrl.sim.report import validate_report
 
 BIN = Path(sys.executable).parent
@@ -113,9 +115,6 @@ def test_an_integer_too_large_for_a_float_is_refused_as_no_number() -> None:
     huge = int("9" * 400)
     assert msg.is_number(10**308) and msg.is_number(-(10**308)) and msg.is_number(2.5)
     assert not msg.is_number(huge) and not msg.is_number(-huge) and not msg.is_number(True)
-    from sim_ctrl.protocol.vocabulary import Team
-    from sim_ctrl.sim.game import Game, TeamSetup
-
     game = Game(1, TeamSetup("A", Agent()))
     for method, params in (
         ("send_beacon", {"robot": "C-R1", "pose": {"x": huge, "y": 0}}),
